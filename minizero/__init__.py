@@ -1,0 +1,1 @@
+"""minizero: a readable implementation of ObjectZero (object-centric world models + Gumbel MCTS)."""
