@@ -1,0 +1,708 @@
+"""Slots extractor (paper §4.1, appendices A and B): Slot Attention, SLATE and DINOSAUR, pretrained then frozen.
+
+An image o_t becomes an unordered set of K slot vectors s_t = {s^1_t, ..., s^K_t}. Slot Attention (Locatello et
+al. 2020) lets K slots compete for N input features:
+
+    attn = softmax_over_slots(q(slots) k(inputs)^T / sqrt(D)),   updates = weighted_mean_over_inputs(attn, v(inputs))
+    slots = slots' + MLP(LN(slots')),  slots' = GRU(updates, slots)                    (3 iterations)
+
+SLATE (Singh et al. 2022) trains it by predicting discrete dVAE tokens of the image with a transformer decoder
+that cross-attends to the slots (loss = dVAE MSE + token cross-entropy). DINOSAUR (Seitzer et al. 2023) instead
+reconstructs frozen backbone patch features with an MLP decoder whose alpha channel is softmaxed over slots.
+To keep slot order through an episode the paper starts Slot Attention at step t+1 from the slots of step t
+(`SlotAttention.forward(inputs, slots=...)`; `SlotsExtractor.step` does this, `reset` starts fresh).
+
+Run:
+    python minizero/slots.py pretrain --env ObjectReaching --model slate --minutes 45
+    python minizero/slots.py evaluate --checkpoint data/slots/ObjectReaching_slate.pt
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Literal
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+CHECKPOINT_FORMAT = "minizero.slots/1"
+# K = objects + background; the robot counts as an object (CONVENTIONS: envs.py segmentation).
+DEFAULT_SLOTS = {"ObjectReaching": 6, "Shapes2D": 6, "BlockLifting": 4}
+
+
+def pick_device(device: str = "auto") -> torch.device:
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu") if device == "auto" else torch.device(device)
+
+
+def to_image(obs) -> torch.Tensor:
+    """uint8 [B, H, W, 3] (numpy or torch) -> float [B, 3, H, W] in [0, 1]."""
+    obs = torch.as_tensor(obs)
+    if obs.dtype != torch.uint8 or obs.ndim != 4 or obs.shape[-1] != 3:
+        raise ValueError(f"expected observations as uint8 [B, H, W, 3], got {obs.dtype} {tuple(obs.shape)}; "
+                         "stack env observations with np.stack(obs_list) (add a batch axis for one image)")
+    return obs.permute(0, 3, 1, 2).float() / 255.0
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Slot Attention
+# ----------------------------------------------------------------------------------------------------------------
+class SlotAttention(nn.Module):
+    def __init__(self, input_dim: int, num_slots: int, slot_dim: int, mlp_dim: int, iters: int = 3, eps: float = 1e-8):
+        super().__init__()
+        self.num_slots, self.slot_dim, self.iters, self.eps = num_slots, slot_dim, iters, eps
+        self.norm_inputs, self.norm_slots, self.norm_mlp = nn.LayerNorm(input_dim), nn.LayerNorm(slot_dim), nn.LayerNorm(slot_dim)
+        self.to_q = nn.Linear(slot_dim, slot_dim, bias=False)
+        self.to_k = nn.Linear(input_dim, slot_dim, bias=False)
+        self.to_v = nn.Linear(input_dim, slot_dim, bias=False)
+        self.gru = nn.GRUCell(slot_dim, slot_dim)
+        self.mlp = nn.Sequential(nn.Linear(slot_dim, mlp_dim), nn.ReLU(), nn.Linear(mlp_dim, slot_dim))
+        self.mu = nn.Parameter(nn.init.xavier_uniform_(torch.empty(1, 1, slot_dim)))
+        self.log_sigma = nn.Parameter(nn.init.xavier_uniform_(torch.empty(1, 1, slot_dim)))
+
+    def init_slots(self, batch_size: int) -> torch.Tensor:
+        """Fresh slots mu + sigma * N(0, 1): [B, K, D]."""
+        noise = torch.randn(batch_size, self.num_slots, self.slot_dim, device=self.mu.device)
+        return self.mu + self.log_sigma.exp() * noise
+
+    def attend(self, slots, k, v):
+        """One competition step: attention [B, K, N] (softmax over slots) and updates [B, K, D]."""
+        q = self.to_q(self.norm_slots(slots))                                   # [B, K, D]
+        logits = torch.einsum("bkd,bnd->bkn", q, k) * self.slot_dim ** -0.5     # [B, K, N]
+        attn = logits.softmax(dim=1) + self.eps                                 # slots compete for each input
+        updates = torch.einsum("bkn,bnd->bkd", attn / attn.sum(dim=2, keepdim=True), v)  # weighted mean
+        return attn, updates
+
+    def forward(self, inputs: torch.Tensor, slots: torch.Tensor | None = None, iters: int | None = None):
+        """inputs [B, N, C]; slots [B, K, D] to start from (None = fresh sample). Returns slots, attn [B, K, N]."""
+        B = inputs.shape[0]
+        slots = self.init_slots(B) if slots is None else slots
+        if slots.shape != (B, self.num_slots, self.slot_dim):
+            raise ValueError(f"initial slots must be [B={B}, K={self.num_slots}, D={self.slot_dim}], got {tuple(slots.shape)}")
+        inputs = self.norm_inputs(inputs)
+        k, v = self.to_k(inputs), self.to_v(inputs)                             # [B, N, D]
+        iters = self.iters if iters is None else iters
+        attn = self.attend(slots, k, v)[0] if iters == 0 else None
+        for _ in range(iters):
+            attn, updates = self.attend(slots, k, v)
+            slots = self.gru(updates.reshape(-1, self.slot_dim), slots.reshape(-1, self.slot_dim)).reshape(slots.shape)
+            slots = slots + self.mlp(self.norm_mlp(slots))
+        return slots, attn
+
+
+def grid_masks(masks: torch.Tensor, size: int) -> torch.Tensor:
+    """Masks on the token grid [B, K, N] -> image resolution [B, K, size, size]. Bilinear keeps sum_k = 1."""
+    B, K, N = masks.shape
+    side = int(round(N ** 0.5))
+    masks = masks.reshape(B, K, side, side)
+    return F.interpolate(masks, size=(size, size), mode="bilinear", align_corners=False) if side != size else masks
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# SLATE (appendix A)
+# ----------------------------------------------------------------------------------------------------------------
+@dataclass
+class SlateConfig:
+    """SLATE sizes. Paper (appendix A): vocab 4096, slot dim 192, MLP 192, decoder 4 layers x 4 heads x 192."""
+    image_size: int = 64
+    """input side in pixels; the dVAE gives (image_size / 4)^2 tokens"""
+    vocab_size: int = 128
+    """dVAE codebook size (paper 4096; 128 is plenty for flat-coloured sim scenes and much cheaper)"""
+    num_slots: int = 6
+    """K: the maximum number of objects plus background"""
+    slot_dim: int = 64
+    """D (paper 192)"""
+    mlp_dim: int = 128
+    """Slot Attention MLP hidden size (paper 192)"""
+    iters: int = 3
+    """Slot Attention iterations (paper 3)"""
+    d_model: int = 64
+    """token embedding / decoder width (paper 192)"""
+    num_layers: int = 2
+    """decoder layers (paper 4)"""
+    num_heads: int = 4
+    """decoder heads (paper 4)"""
+    dropout: float = 0.1
+    """decoder dropout (paper 0.1)"""
+
+
+def conv_block(cin: int, cout: int, k: int, stride: int = 1, pad: int = 0) -> nn.Module:
+    return nn.Sequential(nn.Conv2d(cin, cout, k, stride, pad), nn.ReLU())
+
+
+class DVAE(nn.Module):
+    """Discrete VAE: 4x4 stride-4 conv + 1x1 convs to vocab logits per 4x4 patch; decoder back to pixels [SLATE]."""
+
+    def __init__(self, vocab_size: int, hidden: int = 64):
+        super().__init__()
+        self.encoder = nn.Sequential(conv_block(3, hidden, 4, 4), conv_block(hidden, hidden, 1), conv_block(hidden, hidden, 1),
+                                     nn.Conv2d(hidden, vocab_size, 1))
+        # CPU change: decode each 4x4 patch at token resolution (PixelShuffle last); no full-resolution convs.
+        self.decoder = nn.Sequential(conv_block(vocab_size, hidden, 1), conv_block(hidden, hidden, 3, 1, 1),
+                                     conv_block(hidden, hidden, 1), nn.Conv2d(hidden, 3 * 16, 1), nn.PixelShuffle(4))
+
+
+class DecoderBlock(nn.Module):
+    """Pre-LN transformer decoder block: causal self-attention, cross-attention to slots, MLP (dropout on residuals)."""
+
+    def __init__(self, d: int, heads: int, dropout: float):
+        super().__init__()
+        self.heads = heads
+        self.norm1, self.norm2, self.norm3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
+        self.qkv, self.self_out = nn.Linear(d, 3 * d, bias=False), nn.Linear(d, d, bias=False)
+        self.q, self.kv, self.cross_out = nn.Linear(d, d, bias=False), nn.Linear(d, 2 * d, bias=False), nn.Linear(d, d, bias=False)
+        self.mlp = nn.Sequential(nn.Linear(d, 4 * d), nn.GELU(), nn.Linear(4 * d, d))
+        self.drop = nn.Dropout(dropout)
+
+    def split(self, x):                                                        # [B, T, d] -> [B, heads, T, d / heads]
+        return x.unflatten(-1, (self.heads, -1)).transpose(1, 2)
+
+    def forward(self, x, memory):                                              # x [B, N, d], memory [B, K, d]
+        q, k, v = self.qkv(self.norm1(x)).chunk(3, -1)
+        att = F.scaled_dot_product_attention(self.split(q), self.split(k), self.split(v), is_causal=True)
+        x = x + self.drop(self.self_out(att.transpose(1, 2).flatten(2)))
+        k, v = self.kv(memory).chunk(2, -1)
+        att = F.scaled_dot_product_attention(self.split(self.q(self.norm2(x))), self.split(k), self.split(v))
+        x = x + self.drop(self.cross_out(att.transpose(1, 2).flatten(2)))
+        return x + self.drop(self.mlp(self.norm3(x)))
+
+
+class SLATE(nn.Module):
+    def __init__(self, cfg: SlateConfig):
+        super().__init__()
+        self.cfg = cfg
+        n_tokens = (cfg.image_size // 4) ** 2
+        self.dvae = DVAE(cfg.vocab_size)
+        self.dictionary = nn.Linear(cfg.vocab_size, cfg.d_model, bias=False)  # token id -> embedding
+        self.bos = nn.Parameter(torch.zeros(1, 1, cfg.d_model))
+        self.pos = nn.Parameter(torch.randn(1, n_tokens, cfg.d_model) * 0.02)
+        # Slot Attention reads token embeddings + learned positions (official SLATE), after LN + MLP.
+        self.input_mlp = nn.Sequential(nn.LayerNorm(cfg.d_model), nn.Linear(cfg.d_model, cfg.d_model), nn.ReLU(),
+                                       nn.Linear(cfg.d_model, cfg.d_model))
+        self.slot_attention = SlotAttention(cfg.d_model, cfg.num_slots, cfg.slot_dim, cfg.mlp_dim, cfg.iters)
+        self.slot_proj = nn.Linear(cfg.slot_dim, cfg.d_model, bias=False)
+        self.decoder = nn.ModuleList([DecoderBlock(cfg.d_model, cfg.num_heads, cfg.dropout) for _ in range(cfg.num_layers)])
+        self.head = nn.Sequential(nn.LayerNorm(cfg.d_model), nn.Linear(cfg.d_model, cfg.vocab_size, bias=False))
+
+    def tokens(self, image: torch.Tensor) -> torch.Tensor:
+        """Deterministic dVAE tokens (argmax): image [B, 3, H, W] -> one-hot [B, N, V]."""
+        logits = self.dvae.encoder(image)                                       # [B, V, h, w]
+        return F.one_hot(logits.argmax(1).flatten(1), self.cfg.vocab_size).float()  # [B, N, V]
+
+    def encode(self, image: torch.Tensor, slots: torch.Tensor | None = None, z_hard: torch.Tensor | None = None):
+        """image [B, 3, H, W] -> slots [B, K, D], masks [B, K, N] (Slot Attention attention over tokens)."""
+        z_hard = self.tokens(image) if z_hard is None else z_hard
+        inputs = self.input_mlp(self.dictionary(z_hard) + self.pos)             # [B, N, d]
+        slots, attn = self.slot_attention(inputs, slots)
+        return slots, attn
+
+    def forward(self, image: torch.Tensor, tau: float = 1.0) -> dict:
+        """Training pass: loss = dVAE MSE (summed per image) + token cross-entropy (summed per image)."""
+        B = image.shape[0]
+        logits = F.log_softmax(self.dvae.encoder(image), dim=1)                 # [B, V, h, w]
+        z_soft = F.gumbel_softmax(logits, tau=tau, hard=False, dim=1)
+        recon = self.dvae.decoder(z_soft)                                       # [B, 3, H, W]
+        mse = ((image - recon) ** 2).sum() / B
+        z_hard = F.gumbel_softmax(logits, tau=tau, hard=True, dim=1).detach().flatten(2).transpose(1, 2)  # [B, N, V]
+        slots, attn = self.encode(image, z_hard=z_hard)
+        emb = self.dictionary(z_hard)                                           # [B, N, d]
+        tgt = torch.cat([self.bos.expand(B, -1, -1), emb[:, :-1]], 1) + self.pos  # teacher forcing, shifted by one
+        memory = self.slot_proj(slots)                                          # [B, K, d]
+        for block in self.decoder:
+            tgt = block(tgt, memory)                                            # [B, N, d]
+        ce = -(z_hard * F.log_softmax(self.head(tgt), -1)).sum() / B
+        return {"loss": mse + ce, "mse": mse, "ce": ce, "recon": recon, "slots": slots, "masks": attn}
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# DINOSAUR (appendix B)
+# ----------------------------------------------------------------------------------------------------------------
+@dataclass
+class DinosaurConfig:
+    """DINOSAUR sizes. Paper (appendix B): ViT-B/8 features (768), 5 slots x 64, MLP decoder 4 x 1024."""
+    image_size: int = 64
+    """input side in pixels"""
+    num_slots: int = 6
+    """K"""
+    slot_dim: int = 64
+    """D (paper 64)"""
+    mlp_dim: int = 128
+    """Slot Attention MLP hidden size (paper 512)"""
+    iters: int = 3
+    """Slot Attention iterations"""
+    decoder_dim: int = 256
+    """decoder MLP hidden size (paper 1024)"""
+    decoder_layers: int = 3
+    """decoder MLP layers (paper 4)"""
+    backbone: str = "patch_ae"
+    """'patch_ae' = our own conv patch autoencoder pretrained on the env's frames (NOT DINO), or 'timm:<model name>'"""
+    backbone_weights: str = ""
+    """local weights file for a timm backbone (e.g. DINO ViT-S/8); timm is imported only then"""
+    feature_dim: int = 64
+    """backbone feature size (patch_ae width; set from the model for timm)"""
+
+
+class PatchAutoencoder(nn.Module):
+    """Stand-in backbone (NOT DINO): 4x4-patch conv encoder trained by pixel reconstruction on the env's frames."""
+
+    def __init__(self, feature_dim: int = 64):
+        super().__init__()
+        self.encoder = nn.Sequential(conv_block(3, 64, 5, 1, 2), conv_block(64, 64, 4, 4), conv_block(64, 64, 3, 1, 1),
+                                     nn.Conv2d(64, feature_dim, 1))
+        self.decoder = nn.Sequential(conv_block(feature_dim, 64 * 16, 1), nn.PixelShuffle(4),
+                                     conv_block(64, 64, 3, 1, 1), nn.Conv2d(64, 3, 1))
+
+    def forward(self, image):                                                  # [B, 3, H, W] -> [B, N, F]
+        return self.encoder(image).flatten(2).transpose(1, 2)
+
+
+class TimmBackbone(nn.Module):
+    """A frozen timm ViT loaded from a local file (e.g. DINO); patch tokens only."""
+
+    def __init__(self, name: str, weights: str):
+        super().__init__()
+        try:
+            import timm
+        except ImportError as e:
+            raise ValueError(f"backbone 'timm:{name}' needs the timm package (pip install timm); "
+                             "or use backbone='patch_ae'") from e
+        if not os.path.isfile(weights):
+            raise ValueError(f"backbone_weights={weights!r} is not a file; pass a local DINO weights file")
+        self.vit = timm.create_model(name, pretrained=False, num_classes=0)
+        self.vit.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True), strict=False)
+        self.mean = nn.Parameter(torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), requires_grad=False)
+        self.std = nn.Parameter(torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), requires_grad=False)
+
+    def forward(self, image):
+        feats = self.vit.forward_features((image - self.mean) / self.std)      # [B, 1 + N, F]
+        return feats[:, getattr(self.vit, "num_prefix_tokens", 1):]
+
+
+class DINOSAUR(nn.Module):
+    def __init__(self, cfg: DinosaurConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.backbone = (PatchAutoencoder(cfg.feature_dim) if cfg.backbone == "patch_ae"
+                         else TimmBackbone(cfg.backbone.removeprefix("timm:"), cfg.backbone_weights))
+        self.backbone.requires_grad_(False)                                    # frozen features are the target
+        with torch.no_grad():
+            n, fdim = self.backbone(torch.zeros(1, 3, cfg.image_size, cfg.image_size)).shape[1:]
+        self.feature_dim = fdim
+        self.input_mlp = nn.Sequential(nn.LayerNorm(fdim), nn.Linear(fdim, cfg.slot_dim), nn.ReLU(),
+                                       nn.Linear(cfg.slot_dim, cfg.slot_dim))
+        self.slot_attention = SlotAttention(cfg.slot_dim, cfg.num_slots, cfg.slot_dim, cfg.mlp_dim, cfg.iters)
+        self.dec_pos = nn.Parameter(torch.randn(1, 1, n, cfg.slot_dim) * 0.02)
+        layers, d = [], cfg.slot_dim
+        for _ in range(cfg.decoder_layers - 1):
+            layers += [nn.Linear(d, cfg.decoder_dim), nn.ReLU()]
+            d = cfg.decoder_dim
+        self.decoder = nn.Sequential(*layers, nn.Linear(d, fdim + 1))          # features + alpha per patch
+
+    def features(self, image):
+        with torch.no_grad():
+            return self.backbone(image)                                        # [B, N, F]
+
+    def decode(self, slots):
+        """Broadcast each slot to every patch; alpha softmaxed over slots mixes the per-slot feature predictions."""
+        out = self.decoder(slots.unsqueeze(2) + self.dec_pos)                  # [B, K, N, F + 1]
+        alpha = out[..., -1].softmax(dim=1)                                    # [B, K, N]
+        return (alpha.unsqueeze(-1) * out[..., :-1]).sum(1), alpha             # [B, N, F], [B, K, N]
+
+    def encode(self, image, slots=None):
+        slots, _ = self.slot_attention(self.input_mlp(self.features(image)), slots)
+        return slots, self.decode(slots)[1]
+
+    def forward(self, image, tau: float = 1.0) -> dict:
+        target = self.features(image)
+        slots, _ = self.slot_attention(self.input_mlp(target), None)
+        recon, alpha = self.decode(slots)
+        mse = F.mse_loss(recon, target)
+        return {"loss": mse, "mse": mse, "slots": slots, "masks": alpha}
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Checkpoints and the frozen extractor the agent uses
+# ----------------------------------------------------------------------------------------------------------------
+MODELS = {"slate": (SLATE, SlateConfig), "dinosaur": (DINOSAUR, DinosaurConfig)}
+
+
+def save_checkpoint(path: str, model: nn.Module, meta: dict | None = None) -> None:
+    """Atomic write: temp file in the same folder, then os.replace."""
+    name = "slate" if isinstance(model, SLATE) else "dinosaur"
+    blob = {"format": CHECKPOINT_FORMAT, "model": name, "config": asdict(model.cfg),
+            "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, "meta": meta or {}}
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp{os.getpid()}"
+    torch.save(blob, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str, expect: str | None = None, device: str = "cpu") -> tuple[nn.Module, dict]:
+    """Rebuild a slot model from a checkpoint written by save_checkpoint. Returns (model in eval mode, meta)."""
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises several types for truncated / foreign files
+        raise ValueError(f"could not read slot checkpoint {path!r} ({type(e).__name__}: {e}); "
+                         "re-run `python minizero/slots.py pretrain` to write a fresh one") from e
+    if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path!r} is not a minizero slots checkpoint (expected format {CHECKPOINT_FORMAT!r}); "
+                         "pass a file written by `python minizero/slots.py pretrain`")
+    if expect is not None and blob["model"] != expect:
+        raise ValueError(f"{path!r} holds a {blob['model']!r} model but {expect!r} was expected")
+    cls, cfg_cls = MODELS[blob["model"]]
+    model = cls(cfg_cls(**blob["config"]))
+    model.load_state_dict(blob["state_dict"])
+    return model.to(pick_device(device)).eval(), blob.get("meta", {})
+
+
+class SlotsExtractor:
+    """Frozen, batched slot extractor: reset() at episode start, then step(obs) each env step."""
+
+    def __init__(self, model: nn.Module, device: str = "auto"):
+        self.device = pick_device(device)
+        self.model = model.to(self.device).eval().requires_grad_(False)
+        self.num_slots, self.slot_dim = model.cfg.num_slots, model.cfg.slot_dim
+        self.image_size = model.cfg.image_size
+        self.slots: torch.Tensor | None = None                                 # [B, K, D] from the previous step
+
+    @classmethod
+    def from_checkpoint(cls, path: str, device: str = "auto") -> "SlotsExtractor":
+        return cls(load_checkpoint(path)[0], device)
+
+    def reset(self, indices=None) -> None:
+        """Start fresh slots next step: for all entries (None) or only the given batch indices."""
+        if indices is None or self.slots is None:
+            self.slots = None
+            return
+        idx = torch.as_tensor(indices, dtype=torch.long, device=self.device).flatten()
+        if len(idx):
+            self.slots = self.slots.clone()                                    # never mutate slots handed out
+            self.slots[idx] = self.model.slot_attention.init_slots(len(idx))
+
+    @torch.no_grad()
+    def step(self, obs, return_masks: bool = False):
+        """obs uint8 [B, H, W, 3] -> slots [B, K, D] (and masks [B, K, H, W] summing to 1 over K)."""
+        image = to_image(obs).to(self.device)
+        B, _, H, W = image.shape
+        if H != self.image_size or W != self.image_size:
+            raise ValueError(f"observations are {H}x{W} but the slot model was trained on "
+                             f"{self.image_size}x{self.image_size}; make the env with size={self.image_size}")
+        if self.slots is not None and self.slots.shape[0] != B:
+            raise ValueError(f"batch size changed from {self.slots.shape[0]} to {B}; call reset() first")
+        self.slots, masks = self.model.encode(image, self.slots)               # pre-initialised from step t-1
+        if not return_masks:
+            return self.slots
+        return self.slots, grid_masks(masks, H)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Object discovery metrics: FG-ARI, mBO, slot-order consistency
+# ----------------------------------------------------------------------------------------------------------------
+def fg_ari(true: torch.Tensor, pred: torch.Tensor) -> torch.Tensor:
+    """Adjusted Rand index over foreground pixels (true > 0). true int [B, H, W]; pred labels int [B, H, W]
+    or soft masks [B, K, H, W] (argmax). Returns [B] float64; NaN for images with < 2 foreground pixels."""
+    true = torch.as_tensor(true).long()
+    pred = torch.as_tensor(pred)
+    pred = pred.argmax(1) if pred.ndim == 4 else pred.long()
+    B = true.shape[0]
+    fg = (true > 0).reshape(B, -1, 1).double()
+    t = F.one_hot(true.reshape(B, -1), int(true.max()) + 1).double() * fg   # [B, P, C]
+    p = F.one_hot(pred.reshape(B, -1), int(pred.max()) + 1).double()         # [B, P, K]
+    n_ij = torch.einsum("bpc,bpk->bck", t, p)
+    comb = lambda x: x * (x - 1) / 2
+    a, b, n = n_ij.sum(2), n_ij.sum(1), n_ij.sum((1, 2))
+    index, sa, sb = comb(n_ij).sum((1, 2)), comb(a).sum(1), comb(b).sum(1)
+    expected = sa * sb / comb(n).clamp(min=1)
+    maximum = (sa + sb) / 2
+    ari = torch.where(maximum == expected, torch.ones_like(index), (index - expected) / (maximum - expected))
+    return torch.where(n < 2, torch.full_like(ari, float("nan")), ari)
+
+
+def mean_best_overlap(true: torch.Tensor, pred: torch.Tensor) -> float:
+    """mBO: for every ground-truth object (id >= 1) the best IoU with any predicted hard mask, averaged."""
+    true = torch.as_tensor(true).long()
+    pred = torch.as_tensor(pred)
+    pred = pred.argmax(1) if pred.ndim == 4 else pred.long()
+    t = F.one_hot(true.flatten(1), int(true.max()) + 1)[..., 1:].bool()       # [B, P, C]
+    p = F.one_hot(pred.flatten(1), int(pred.max()) + 1).bool()                # [B, P, K]
+    inter = torch.einsum("bpc,bpk->bck", t.float(), p.float())
+    union = t.sum(1).unsqueeze(2) + p.sum(1).unsqueeze(1) - inter
+    best = (inter / union.clamp(min=1)).amax(2)                              # [B, C]
+    present = t.any(1)
+    return float(best[present].mean()) if present.any() else float("nan")
+
+
+def slot_consistency(masks: torch.Tensor, true: torch.Tensor, min_pixels: int = 4) -> tuple[int, int]:
+    """Over one episode (masks [T, K, H, W], true [T, H, W]): for each object, the slot holding most of it at each
+    step vs. the slot at its first visible step. Returns (steps with the same slot, steps compared)."""
+    true = torch.as_tensor(true).long()
+    same = total = 0
+    for obj in true.unique().tolist():
+        if obj == 0:
+            continue
+        where = true == obj                                                   # [T, H, W]
+        visible = where.flatten(1).sum(1) >= min_pixels
+        owner = (masks * where.unsqueeze(1)).flatten(2).sum(2).argmax(1)      # [T]
+        owner = owner[visible]
+        if len(owner) > 1:
+            same += int((owner[1:] == owner[0]).sum())
+            total += len(owner) - 1
+    return same, total
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Pretraining and evaluation (command line)
+# ----------------------------------------------------------------------------------------------------------------
+@dataclass
+class PretrainArgs:
+    """Pretrain a slot model on random-policy frames (paper §4.1). Defaults are the CPU preset (see README)."""
+    env: str = "ObjectReaching"
+    """environment name for minizero.envs.make_env"""
+    model: Literal["slate", "dinosaur"] = "slate"
+    """which slot model"""
+    frames: int = 20000
+    """random-policy frames to collect (paper: 1M for SLATE, 300k for DINOSAUR)"""
+    seed: int = 0
+    """seed for collection and training"""
+    num_slots: int = 0
+    """K; 0 = the env's default (objects + robot + background)"""
+    vocab_size: int = 128
+    """SLATE dVAE vocabulary (paper 4096)"""
+    slot_dim: int = 64
+    """D (paper 192 SLATE / 64 DINOSAUR)"""
+    steps: int = 30000
+    """maximum training steps"""
+    minutes: float = 45.0
+    """stop after this much wall time (0 = no limit)"""
+    batch_size: int = 32
+    """batch size (paper 32 SLATE)"""
+    lr_dvae: float = 3e-4
+    """dVAE learning rate (paper 3e-4)"""
+    lr_encoder: float = 1e-4
+    """Slot Attention side learning rate (paper 1e-4; DINOSAUR peak 4e-4)"""
+    lr_decoder: float = 3e-4
+    """transformer / MLP decoder learning rate (paper 3e-4)"""
+    warmup_steps: int = 2000
+    """linear LR warm-up for encoder and decoder (paper 30k; shortened for a CPU budget)"""
+    tau_steps: int = 5000
+    """Gumbel temperature cosine 1.0 -> 0.1 over this many steps (paper 30k)"""
+    half_life: int = 250000
+    """exponential LR decay half-life (paper 250k)"""
+    clip: float = 0.05
+    """gradient clipping, inf-norm (paper 0.05)"""
+    ae_steps: int = 3000
+    """DINOSAUR with backbone patch_ae: steps to pretrain the stand-in backbone first"""
+    out: str = ""
+    """checkpoint path; '' = data/slots/<env>_<model>.pt (a CSV log goes next to it)"""
+    frames_path: str = ""
+    """npz of frames to reuse; '' = data/frames/<env>_<frames>_s<seed>.npz (collected if missing)"""
+    eval_every: int = 1000
+    """steps between held-out FG-ARI evaluations and checkpoints"""
+    device: str = "auto"
+    """'auto' picks CUDA when present"""
+
+
+def load_frames(env: str, frames: int, seed: int, path: str = "") -> dict:
+    """Random-policy frames from minizero.envs (cached as npz under data/frames/, which git ignores)."""
+    path = path or os.path.join("data", "frames", f"{env}_{frames}_s{seed}.npz")
+    if os.path.isfile(path):
+        return dict(np.load(path))
+    from minizero.envs import collect_frames
+    print(f"collecting {frames} random-policy frames of {env} (seed {seed}) -> {path}")
+    data = collect_frames(env, frames, seed=seed)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    np.savez_compressed(path + ".tmp.npz", **data)
+    os.replace(path + ".tmp.npz", path)
+    return data
+
+
+def build_model(args: PretrainArgs, image_size: int) -> nn.Module:
+    k = args.num_slots or DEFAULT_SLOTS.get(args.env, 6)
+    if args.model == "slate":
+        return SLATE(SlateConfig(image_size=image_size, vocab_size=args.vocab_size, num_slots=k, slot_dim=args.slot_dim))
+    return DINOSAUR(DinosaurConfig(image_size=image_size, num_slots=k, slot_dim=args.slot_dim))
+
+
+def cosine(step: int, total: int, start: float, end: float) -> float:
+    return end + 0.5 * (start - end) * (1 + math.cos(math.pi * min(step / max(total, 1), 1.0)))
+
+
+@torch.no_grad()
+def discovery_metrics(model: nn.Module, frames: np.ndarray, masks: np.ndarray, batch: int = 64) -> dict:
+    """FG-ARI and mBO of the slot masks against ground-truth masks on the given frames."""
+    was_training = model.training
+    model.eval()
+    device = next(model.parameters()).device
+    aris, mbos = [], []
+    for i in range(0, len(frames), batch):
+        image = to_image(frames[i:i + batch]).to(device)
+        pred = grid_masks(model.encode(image)[1], image.shape[-1]).cpu()
+        true = torch.as_tensor(masks[i:i + batch])
+        aris.append(fg_ari(true, pred))
+        mbos.append(mean_best_overlap(true, pred) * len(true))
+    model.train(was_training)
+    ari = torch.cat(aris)
+    return {"fg_ari": float(ari[~ari.isnan()].mean()), "mbo": sum(mbos) / len(frames)}
+
+
+def lr_of(opt, name: str) -> float:
+    return next(g["lr"] for g in opt.param_groups if g["name"] == name)
+
+
+def pretrain(args: PretrainArgs) -> str:
+    from tqdm import tqdm
+    torch.manual_seed(args.seed)
+    device = pick_device(args.device)
+    data = load_frames(args.env, args.frames, args.seed, args.frames_path)
+    episodes = data["episode"]
+    val = episodes >= np.quantile(episodes, 0.95)                              # last 5% of episodes held out
+    train_frames = torch.as_tensor(data["frames"][~val])
+    val_frames, val_masks = data["frames"][val][:512], data["masks"][val][:512]
+    model = build_model(args, int(train_frames.shape[1])).to(device)
+    out = args.out or os.path.join("data", "slots", f"{args.env}_{args.model}.pt")
+    log_path = out.removesuffix(".pt") + ".csv"
+    start = time.time()
+    gen = torch.Generator().manual_seed(args.seed)
+    batch = lambda: to_image(train_frames[torch.randint(len(train_frames), (args.batch_size,), generator=gen)]).to(device)
+
+    if isinstance(model, DINOSAUR) and model.cfg.backbone == "patch_ae":     # stage 1: the stand-in backbone
+        ae = model.backbone.requires_grad_(True).train()
+        opt = torch.optim.Adam(ae.parameters(), lr=1e-3)
+        for _ in tqdm(range(args.ae_steps), desc="patch autoencoder (not DINO)"):
+            x = batch()
+            loss = F.mse_loss(ae.decoder(ae.encoder(x)), x)
+            opt.zero_grad(); loss.backward(); opt.step()
+        ae.requires_grad_(False).eval()
+
+    groups = {"dvae": [], "encoder": [], "decoder": []}
+    for name, p in model.named_parameters():
+        if p.requires_grad:
+            key = "dvae" if name.startswith("dvae") else "encoder" if name.startswith(("slot_attention", "input_mlp")) else "decoder"
+            groups[key].append(p)
+    base = {"dvae": args.lr_dvae, "encoder": args.lr_encoder, "decoder": args.lr_decoder}
+    opt = torch.optim.Adam([{"params": v, "lr": base[k], "name": k} for k, v in groups.items() if v])
+    meta = {"env": args.env, "args": asdict(args), "dataset_frames": int(len(train_frames)), "steps": 0}
+    fields = ["step", "seconds", "loss", "mse", "ce", "tau", "lr_encoder", "val_fg_ari", "val_mbo"]
+    with open(log_path, "w", newline="") as f:
+        csv.writer(f).writerow(fields)
+    model.train()
+    bar = tqdm(range(1, args.steps + 1), desc=f"{args.model} {args.env}")
+    for step in bar:
+        tau = cosine(step, args.tau_steps, 1.0, 0.1)
+        decay = 0.5 ** (step / args.half_life)
+        for g in opt.param_groups:
+            warm = 1.0 if g["name"] == "dvae" else min(1.0, step / max(args.warmup_steps, 1))
+            g["lr"] = base[g["name"]] * warm * decay
+        out_ = model(batch(), tau=tau)
+        opt.zero_grad()
+        out_["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip, norm_type="inf")
+        opt.step()
+        elapsed = time.time() - start
+        done = step == args.steps or (args.minutes > 0 and elapsed > 60 * args.minutes)
+        if step % 50 == 0 or done or step % args.eval_every == 0:
+            row = {"step": step, "seconds": round(elapsed, 1), "loss": out_["loss"].item(), "mse": out_["mse"].item(),
+                   "ce": float(out_.get("ce", torch.zeros(())).item()), "tau": round(tau, 4), "lr_encoder": lr_of(opt, "encoder"),
+                   "val_fg_ari": "", "val_mbo": ""}
+            if step % args.eval_every == 0 or done:
+                metrics = discovery_metrics(model, val_frames, val_masks)
+                row["val_fg_ari"], row["val_mbo"] = round(metrics["fg_ari"], 4), round(metrics["mbo"], 4)
+                meta.update(steps=step, seconds=round(elapsed), **{f"val_{k}": v for k, v in metrics.items()})
+                save_checkpoint(out, model, meta)
+                bar.set_postfix(loss=f"{row['loss']:.1f}", fg_ari=row["val_fg_ari"])
+            with open(log_path, "a", newline="") as f:
+                csv.writer(f).writerow([row[k] for k in fields])
+        if done:
+            break
+    print(f"saved {out} after {meta['steps']} steps, {meta.get('seconds', 0)} s; held-out FG-ARI {meta.get('val_fg_ari')}")
+    return out
+
+
+@dataclass
+class EvaluateArgs:
+    """Object-discovery metrics of a checkpoint on held-out random-policy frames, plus an attention-map figure."""
+    checkpoint: str
+    """checkpoint written by `pretrain`"""
+    frames: int = 2000
+    """held-out frames to collect (a seed never used for training)"""
+    seed: int = 12345
+    """held-out collection seed"""
+    frames_path: str = ""
+    """npz of held-out frames to reuse; '' = data/frames/<env>_<frames>_s<seed>.npz (collected if missing)"""
+    episodes: int = 8
+    """episodes (from the held-out frames) for slot-order consistency"""
+    figure: str = ""
+    """PNG path for the attention maps; '' = next to the checkpoint"""
+    device: str = "auto"
+    """'auto' picks CUDA when present"""
+
+
+def consistency(extractor: SlotsExtractor, frames: np.ndarray, masks: np.ndarray, episode: np.ndarray,
+                episodes: int, preinit: bool) -> float:
+    """Fraction of steps in which each object keeps its first slot, with pre-initialisation or fresh slots."""
+    same = total = 0
+    for e in np.unique(episode)[:episodes]:
+        idx = np.flatnonzero(episode == e)
+        extractor.reset()
+        seq = []
+        for t in idx:
+            if not preinit:
+                extractor.reset()
+            seq.append(extractor.step(frames[t:t + 1], return_masks=True)[1][0].cpu())
+        s, n = slot_consistency(torch.stack(seq), torch.as_tensor(masks[idx]))
+        same, total = same + s, total + n
+    return same / max(total, 1)
+
+
+def attention_figure(path: str, frames: np.ndarray, masks: torch.Tensor, title: str = "") -> None:
+    """Paper Fig. 3/4 style: each row an observation, then each slot's mask over the image."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    n, K = masks.shape[:2]
+    fig, axes = plt.subplots(n, K + 1, figsize=(1.4 * (K + 1), 1.4 * n), squeeze=False)
+    for i in range(n):
+        axes[i, 0].imshow(frames[i])
+        for k in range(K):
+            axes[i, k + 1].imshow((frames[i] * masks[i, k, ..., None].numpy()).astype(np.uint8))  # image seen by slot k
+            if i == 0:
+                axes[i, k + 1].set_title(f"slot {k}", fontsize=8)
+    axes[0, 0].set_title("image", fontsize=8)
+    for ax in axes.flat:
+        ax.axis("off")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def evaluate(args: EvaluateArgs) -> dict:
+    model, meta = load_checkpoint(args.checkpoint, device=args.device)
+    env = meta.get("env", "ObjectReaching")
+    data = load_frames(env, args.frames, args.seed, args.frames_path)
+    metrics = discovery_metrics(model, data["frames"], data["masks"])
+    extractor = SlotsExtractor(model, args.device)
+    for preinit in (True, False):
+        key = "consistency_preinit" if preinit else "consistency_fresh"
+        metrics[key] = consistency(extractor, data["frames"], data["masks"], data["episode"], args.episodes, preinit)
+    extractor.reset()
+    pick = np.linspace(0, len(data["frames"]) - 1, 4).astype(int)
+    _, masks = extractor.step(data["frames"][pick], return_masks=True)
+    figure = args.figure or args.checkpoint.removesuffix(".pt") + "_attention.png"
+    attention_figure(figure, data["frames"][pick], masks.cpu(), f"{env} {os.path.basename(args.checkpoint)}: "
+                     f"FG-ARI {metrics['fg_ari']:.3f}")
+    print(f"| checkpoint | held-out frames | FG-ARI | mBO | consistency (pre-init) | consistency (fresh) |")
+    print(f"| {args.checkpoint} | {len(data['frames'])} | {metrics['fg_ari']:.3f} | {metrics['mbo']:.3f} | "
+          f"{metrics['consistency_preinit']:.3f} | {metrics['consistency_fresh']:.3f} |")
+    print(f"figure: {figure}")
+    return metrics
+
+
+if __name__ == "__main__":
+    import tyro
+    cli = tyro.extras.subcommand_cli_from_dict({"pretrain": PretrainArgs, "evaluate": EvaluateArgs})
+    pretrain(cli) if isinstance(cli, PretrainArgs) else evaluate(cli)

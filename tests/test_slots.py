@@ -1,0 +1,206 @@
+"""Tests for minizero/slots.py on synthetic images (coloured squares on a background with known masks)."""
+import numpy as np
+import pytest
+import torch
+
+from minizero.slots import (DINOSAUR, SLATE, DinosaurConfig, PretrainArgs, SlateConfig, SlotAttention, SlotsExtractor,
+                            EvaluateArgs, evaluate, fg_ari, load_checkpoint, mean_best_overlap, pretrain,
+                            save_checkpoint, slot_consistency, to_image)
+
+torch.set_num_threads(2)
+TINY_SLATE = SlateConfig(image_size=32, vocab_size=16, num_slots=4, slot_dim=16, mlp_dim=32, d_model=16,
+                         num_layers=1, num_heads=2)
+TINY_DINO = DinosaurConfig(image_size=32, num_slots=4, slot_dim=16, mlp_dim=32, decoder_dim=32, decoder_layers=2,
+                           feature_dim=16)
+
+
+def squares(n: int, size: int = 32, num_objects: int = 3, seed: int = 0, episode_len: int = 4):
+    """n frames of `num_objects` coloured squares on grey; masks 0 = background, i = square i (drawn in order)."""
+    rng = np.random.default_rng(seed)
+    frames = np.full((n, size, size, 3), 60, np.uint8)
+    masks = np.zeros((n, size, size), np.uint8)
+    colours = np.array([[230, 40, 40], [40, 220, 40], [40, 60, 230], [230, 220, 40]], np.uint8)
+    for i in range(n):
+        for o in range(num_objects):
+            s = rng.integers(size // 6, size // 3)
+            y, x = rng.integers(0, size - s, 2)
+            frames[i, y:y + s, x:x + s] = colours[o]
+            masks[i, y:y + s, x:x + s] = o + 1
+    return {"frames": frames, "masks": masks, "episode": (np.arange(n) // episode_len).astype(np.int32)}
+
+
+@pytest.fixture(scope="module")
+def data():
+    return squares(16)
+
+
+# ---------------------------------------------------------------- shapes
+def test_output_shapes(data):
+    x = to_image(data["frames"][:5])
+    assert x.shape == (5, 3, 32, 32) and 0 <= x.min() and x.max() <= 1
+    sa = SlotAttention(input_dim=8, num_slots=4, slot_dim=16, mlp_dim=32)
+    slots, attn = sa(torch.randn(5, 10, 8))
+    assert slots.shape == (5, 4, 16) and attn.shape == (5, 4, 10)
+    out = SLATE(TINY_SLATE)(x)
+    assert out["slots"].shape == (5, 4, 16) and out["masks"].shape == (5, 4, 64) and out["recon"].shape == x.shape
+    out = DINOSAUR(TINY_DINO)(x)
+    assert out["slots"].shape == (5, 4, 16) and out["masks"].shape == (5, 4, 64) and out["loss"].ndim == 0
+    for model in (SLATE(TINY_SLATE), DINOSAUR(TINY_DINO)):
+        ex = SlotsExtractor(model, device="cpu")
+        assert (ex.num_slots, ex.slot_dim) == (4, 16)
+        assert ex.step(data["frames"][:5]).shape == (5, 4, 16)
+        slots, masks = ex.step(data["frames"][:5], return_masks=True)
+        assert masks.shape == (5, 4, 32, 32)
+        torch.testing.assert_close(masks.sum(1), torch.ones(5, 32, 32))  # masks sum to 1 over slots
+        assert masks.min() >= 0
+
+
+def test_bad_observations_raise():
+    ex = SlotsExtractor(SLATE(TINY_SLATE), device="cpu")
+    with pytest.raises(ValueError, match="uint8"):
+        ex.step(np.zeros((2, 32, 32, 3), np.float32))
+    with pytest.raises(ValueError, match="trained on 32x32"):
+        ex.step(np.zeros((2, 64, 64, 3), np.uint8))
+    ex.step(np.zeros((2, 32, 32, 3), np.uint8))
+    with pytest.raises(ValueError, match="reset"):
+        ex.step(np.zeros((3, 32, 32, 3), np.uint8))
+
+
+# ---------------------------------------------------------------- Slot Attention properties
+def test_slot_attention_permutation_properties():
+    torch.manual_seed(0)
+    sa = SlotAttention(input_dim=8, num_slots=5, slot_dim=16, mlp_dim=32)
+    inputs, init = torch.randn(3, 12, 8), torch.randn(3, 5, 16)
+    slots, attn = sa(inputs, init)
+    perm_k, perm_n = torch.randperm(5), torch.randperm(12)
+    slots_k, attn_k = sa(inputs, init[:, perm_k])                 # equivariant to permuting initial slots
+    torch.testing.assert_close(slots_k, slots[:, perm_k], atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(attn_k, attn[:, perm_k], atol=1e-5, rtol=1e-4)
+    slots_n, attn_n = sa(inputs[:, perm_n], init)                 # invariant to permuting inputs
+    torch.testing.assert_close(slots_n, slots, atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(attn_n, attn[:, :, perm_n], atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(attn.sum(1), torch.ones(3, 12), atol=1e-5, rtol=1e-4)  # softmax over slots (+eps)
+
+
+def test_slot_attention_starts_from_given_slots():
+    torch.manual_seed(0)
+    sa = SlotAttention(input_dim=8, num_slots=3, slot_dim=16, mlp_dim=32)
+    inputs, init = torch.randn(2, 7, 8), torch.randn(2, 3, 16)
+    assert torch.equal(sa(inputs, init, iters=0)[0], init)
+    # one iteration by hand from init
+    x = sa.norm_inputs(inputs)
+    k, v = sa.to_k(x), sa.to_v(x)
+    attn = torch.softmax(torch.einsum("bkd,bnd->bkn", sa.to_q(sa.norm_slots(init)), k) / 4.0, dim=1) + 1e-8
+    upd = torch.einsum("bkn,bnd->bkd", attn / attn.sum(2, keepdim=True), v)
+    manual = sa.gru(upd.reshape(-1, 16), init.reshape(-1, 16)).reshape(2, 3, 16)
+    manual = manual + sa.mlp(sa.norm_mlp(manual))
+    torch.testing.assert_close(sa(inputs, init, iters=1)[0], manual)
+    assert not torch.allclose(sa(inputs, None, iters=1)[0], manual)   # a fresh sample starts elsewhere
+    with pytest.raises(ValueError, match="initial slots"):
+        sa(inputs, torch.randn(2, 4, 16))
+
+
+def test_extractor_preinitialises_and_resets(data):
+    model = SLATE(TINY_SLATE).eval()
+    ex = SlotsExtractor(model, device="cpu")
+    obs = data["frames"][:3]
+    s1 = ex.step(obs)
+    s2 = ex.step(obs)
+    with torch.no_grad():
+        expected = model.encode(to_image(obs), s1)[0]            # step t+1 starts from the slots of step t
+    torch.testing.assert_close(s2, expected)
+    ex.reset(indices=[1])                                          # only entry 1 restarts from a fresh sample
+    assert torch.equal(ex.slots[[0, 2]], s2[[0, 2]]) and not torch.equal(ex.slots[1], s2[1])
+    ex.reset()
+    assert ex.slots is None
+
+
+# ---------------------------------------------------------------- metrics
+def test_fg_ari_properties(data):
+    true = torch.as_tensor(data["masks"]).long()
+    torch.testing.assert_close(fg_ari(true, true), torch.ones(16, dtype=torch.float64))
+    relabel = torch.tensor([7, 2, 0, 5])[true]                     # any relabelling is the same segmentation
+    torch.testing.assert_close(fg_ari(true, relabel), torch.ones(16, dtype=torch.float64))
+    background_noise = torch.where(true == 0, torch.randint(0, 4, true.shape), relabel)
+    torch.testing.assert_close(fg_ari(true, background_noise), torch.ones(16, dtype=torch.float64))  # bg ignored
+    soft = torch.nn.functional.one_hot(relabel, 8).permute(0, 3, 1, 2).float()   # masks [B, K, H, W] via argmax
+    torch.testing.assert_close(fg_ari(true, soft), torch.ones(16, dtype=torch.float64))
+    random = fg_ari(true, torch.randint(0, 4, true.shape, generator=torch.Generator().manual_seed(0)))
+    assert random.abs().mean() < 0.05
+    merged = fg_ari(true, (true > 0).long())                       # all objects in one slot
+    assert merged.max() < 0.5
+    assert torch.isnan(fg_ari(torch.zeros(1, 4, 4), torch.zeros(1, 4, 4)))[0]  # no foreground: undefined
+    assert mean_best_overlap(true, relabel) == pytest.approx(1.0)
+    assert mean_best_overlap(true, (true > 0).long()) < 0.9
+
+
+def test_slot_consistency():
+    true = torch.as_tensor(squares(5, num_objects=2)["masks"]).long()
+    masks = torch.nn.functional.one_hot(true, 3).permute(0, 3, 1, 2).float()   # slot k = object k at every step
+    assert slot_consistency(masks, true) == (8, 8)
+    swapped = masks.clone()
+    swapped[2] = masks[2, [0, 2, 1]]                               # objects 1 and 2 swap slots at step 2
+    assert slot_consistency(swapped, true) == (6, 8)
+
+
+# ---------------------------------------------------------------- training and checkpoints
+def test_slate_training_lowers_loss(data):
+    torch.manual_seed(0)
+    model = SLATE(TINY_SLATE)
+    x = to_image(data["frames"][:8])
+
+    def loss():
+        model.eval()
+        torch.manual_seed(1)                                       # same Gumbel noise before and after
+        with torch.no_grad():
+            return float(model(x, tau=1.0)["loss"])
+
+    before = loss()
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    model.train()
+    for _ in range(30):
+        out = model(x, tau=1.0)
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+    assert loss() < 0.8 * before
+
+
+def test_checkpoint_roundtrip_and_errors(tmp_path, data):
+    torch.manual_seed(0)
+    model = SLATE(TINY_SLATE).eval()
+    path = str(tmp_path / "slate.pt")
+    save_checkpoint(path, model, {"env": "Synthetic"})
+    loaded, meta = load_checkpoint(path, expect="slate")
+    assert meta == {"env": "Synthetic"}
+    init = torch.randn(2, 4, 16)
+    x = to_image(data["frames"][:2])
+    torch.testing.assert_close(loaded.encode(x, init)[0], model.encode(x, init)[0])
+    assert SlotsExtractor.from_checkpoint(path, device="cpu").num_slots == 4
+    with pytest.raises(ValueError, match="'slate' model but 'dinosaur' was expected"):
+        load_checkpoint(path, expect="dinosaur")
+    (tmp_path / "corrupt.pt").write_bytes(open(path, "rb").read()[:100])
+    with pytest.raises(ValueError, match="could not read"):
+        load_checkpoint(str(tmp_path / "corrupt.pt"))
+    torch.save({"state_dict": model.state_dict()}, tmp_path / "foreign.pt")
+    with pytest.raises(ValueError, match="not a minizero slots checkpoint"):
+        SlotsExtractor.from_checkpoint(str(tmp_path / "foreign.pt"))
+
+
+def test_pretrain_and_evaluate_entry_points(tmp_path):
+    """The CLI path end to end on a synthetic npz: a few steps, a checkpoint + CSV, then evaluate."""
+    frames = tmp_path / "frames.npz"
+    np.savez(frames, **squares(40, size=32))
+    out = str(tmp_path / "ckpt.pt")
+    args = PretrainArgs(env="Synthetic", model="slate", num_slots=4, vocab_size=16, slot_dim=16, steps=3,
+                        batch_size=4, eval_every=2, frames_path=str(frames), out=out, device="cpu")
+    pretrain(args)
+    log = open(out.removesuffix(".pt") + ".csv").read().splitlines()
+    assert log[0].startswith("step,") and len(log) == 3             # header + steps 2 and 3
+    metrics = evaluate(EvaluateArgs(checkpoint=out, frames_path=str(frames), episodes=2, device="cpu"))
+    assert 0 <= metrics["mbo"] <= 1 and -1 <= metrics["fg_ari"] <= 1
+    assert 0 <= metrics["consistency_preinit"] <= 1
+    assert (tmp_path / "ckpt_attention.png").stat().st_size > 1000
+    pretrain(PretrainArgs(env="Synthetic", model="dinosaur", num_slots=4, slot_dim=16, steps=2, ae_steps=2,
+                          batch_size=4, eval_every=2, frames_path=str(frames), out=str(tmp_path / "d.pt"), device="cpu"))
+    assert load_checkpoint(str(tmp_path / "d.pt"), expect="dinosaur")[1]["steps"] == 2
