@@ -1,0 +1,643 @@
+"""Train ObjectZero (or the monolithic EZ-V2 baseline): self-play, replay, reanalysis, eq. 1 (paper §3.2, §6).
+
+    L_t = sum_k  1.0 L_R(u, r_k) + 1.0 L_P(pi, p_k) + 0.25 L_V(z, v_k) + 2.0 L_G(s_{t+k}, s^_{t+k})   (eq. 1)
+
+over a 5-step unroll of the learned dynamics (gradients through it scaled by 0.5 per step), with
+z the mixed value target of eq. 3 (targets.py) and L_G the consistency loss: MSE between predicted
+and encoded next slots for ObjectZero (the encoder is frozen, §4.2), SimSiam negative cosine for EZ-V2.
+
+Run (from the repo root):
+    python minizero/train.py                                   # ObjectReaching, shipped SLATE, CPU preset
+    python minizero/train.py --env Shapes2D --env-steps 20000  # the fast discrete check
+    python minizero/train.py --agent ez-v2                     # monolithic baseline, same loop
+    python minizero/train.py --preset paper --device auto      # the paper's sizes (a GPU)
+    python minizero/train.py --run-dir runs/x --resume         # continue from runs/x/checkpoint.pt
+The run directory gets progress.csv (the data of the paper's Fig. 2) and checkpoint.pt.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import os
+import random
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from minizero import gnn, mcts, targets
+from minizero.common import atomic_torch_save, atomic_write_text, pick_device
+from minizero.envs import make_env
+
+
+@dataclass
+class Config:
+    """ObjectZero / EZ-V2 training run. Defaults are the CPU preset; `--preset paper` restores the paper's."""
+
+    env: str = "ObjectReaching"
+    """ObjectReaching | BlockLifting | Shapes2D (envs.py)."""
+    agent: str = "objectzero"
+    """objectzero (frozen slots + GNNs) | ez-v2 (monolithic CNN trained end to end)."""
+    preset: str = "cpu"
+    """cpu (small, for 2 cores) | paper (OZ-fork oc_cw.yaml sizes, for a GPU)."""
+    seed: int = 0
+    """Seeds torch, numpy, python and the envs."""
+    device: str = "auto"
+    """auto (CUDA when present) | cpu | cuda."""
+    run_dir: str = ""
+    """Where progress.csv and checkpoint.pt go; default runs/<env>_<agent>_s<seed>."""
+    resume: bool = False
+    """Continue from <run_dir>/checkpoint.pt (counters, optimizer, replay buffer, RNG state)."""
+    slots_checkpoint: str = ""
+    """Frozen slots extractor; default data/slots/<env>_slate.pt (BlockLifting: _dinosaur.pt; objectzero only)."""
+    env_steps: int = 30_000
+    """Total environment steps (summed over self-play envs)."""
+    num_envs: int = 4
+    """Self-play envs stepped as one search batch (OZ-fork: 4)."""
+    num_simulations: int = 16
+    """Search simulations per move (paper: 32)."""
+    num_candidates: int = 8
+    """Root actions considered: top-m (discrete) or sampled candidates (continuous) (paper: 16)."""
+    hidden: int = 128
+    """Hidden width of every GNN / MLP (OZ-fork: 512)."""
+    batch_size: int = 64
+    """Replay samples per update (EZ-V2: 256)."""
+    num_unroll: int = 5
+    """Dynamics unroll steps per sample (EZ-V2: 5)."""
+    td_steps: int = 5
+    """n of the n-step TD target, l in eq. 3 (EZ-V2: 5)."""
+    discount: float = 0.99
+    """Per env step (EZ-V2 DMC)."""
+    optimizer: str = "adam"
+    """adam | sgd (EZ-V2/OZ-fork: SGD momentum 0.9, wd 1e-4, 1% warm-up)."""
+    lr: float = 3e-4
+    """Learning rate (OZ-fork SGD: 0.2; Block Lifting 0.02; Adam: 3e-4)."""
+    weight_decay: float = 1e-4
+    """EZ-V2: 1e-4."""
+    max_grad_norm: float = 0.5
+    """ObjectZero: 0.5 (paper §6); EZ-V2 uses 5."""
+    replay_ratio: float = 0.25
+    """Updates per env step (EZ-V2: ~1)."""
+    start_training: int = 1_000
+    """Transitions collected before the first update (EZ-V2: 2000)."""
+    target_update_interval: int = 200
+    """Updates between refreshes of the lagged target network (EZ-V2: 200)."""
+    start_mix_step: int = 4_000
+    """T1 of eq. 3: updates before search values replace TD targets (EZ-V2 DMC: 4e4)."""
+    fresh_threshold: int = 5_000
+    """T2 of eq. 3: the newest T2 transitions always use TD (EZ-V2 DMC: 2e4)."""
+    reanalyze_fraction: float = 0.25
+    """Share of a batch whose stale value/policy targets are recomputed by search (EZ-V2: all)."""
+    priority_alpha: float = 0.6
+    """Prioritised replay exponent."""
+    priority_beta: float = 0.4
+    """Importance-weight exponent (weights clipped to [0.1, 1])."""
+    w_reward: float = 1.0
+    """lambda_1 of eq. 1."""
+    w_policy: float = 1.0
+    """lambda_2 of eq. 1."""
+    w_value: float = 0.25
+    """lambda_3 of eq. 1."""
+    w_consistency: float = 2.0
+    """lambda_4 of eq. 1."""
+    w_entropy: float = 5e-3
+    """Entropy bonus of the continuous policy (EZ-V2)."""
+    eval_interval: int = 2_500
+    """Env steps between evaluations."""
+    eval_episodes: int = 30
+    """Episodes per evaluation (paper Fig. 2: 30)."""
+    checkpoint_interval: int = 2_500
+    """Env steps between checkpoints."""
+    max_episode_steps: int = 0
+    """Episode time limit; 0 = the env's own (ObjectReaching, BlockLifting: 125; Shapes2D: 100)."""
+    threads: int = 0
+    """torch CPU threads; 0 = torch's default (one per core). 1 is faster when other jobs share the cores."""
+
+
+PRESETS = {
+    "cpu": {},
+    "paper": dict(num_simulations=32, num_candidates=16, hidden=512, batch_size=256, optimizer="sgd", lr=0.2,
+                  replay_ratio=1.0, start_training=2_000, start_mix_step=40_000, fresh_threshold=20_000,
+                  reanalyze_fraction=1.0, env_steps=100_000, eval_interval=5_000, checkpoint_interval=5_000),
+}
+AGENTS = ("objectzero", "ez-v2")
+
+
+def parse_config(argv: list[str]) -> Config:
+    """`--preset` picks the defaults, then every other flag overrides them (tyro)."""
+    import tyro
+
+    preset = "cpu"
+    for i, a in enumerate(argv):
+        if a == "--preset" and i + 1 < len(argv):
+            preset = argv[i + 1]
+        elif a.startswith("--preset="):
+            preset = a.split("=", 1)[1]
+    if preset not in PRESETS:
+        raise SystemExit(f"error: unknown --preset {preset!r}; choose one of {list(PRESETS)}")
+    cfg = tyro.cli(Config, args=argv, default=Config(preset=preset, **PRESETS[preset]))
+    return validate(cfg)
+
+
+def validate(cfg: Config) -> Config:
+    if cfg.agent not in AGENTS:
+        raise ValueError(f"--agent {cfg.agent!r} is not known; choose one of {AGENTS}")
+    for name in ("env_steps", "num_envs", "num_simulations", "num_candidates", "batch_size", "eval_episodes"):
+        if getattr(cfg, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
+    if cfg.num_candidates < 2 and cfg.num_simulations > 1:
+        raise ValueError("--num-candidates must be >= 2 for a search with several simulations")
+    if not cfg.run_dir:
+        cfg.run_dir = os.path.join("runs", f"{cfg.env}_{cfg.agent}_s{cfg.seed}")
+    if cfg.agent == "objectzero" and not cfg.slots_checkpoint:  # the paper: SLATE, DINOSAUR for Block Lifting
+        model = "dinosaur" if cfg.env == "BlockLifting" else "slate"
+        cfg.slots_checkpoint = os.path.join("data", "slots", f"{cfg.env}_{model}.pt")
+    return cfg
+
+
+
+
+# ----------------------------------------------------------------------------------------------
+# Replay buffer (plumbing). Each finished episode is appended as rows o_0 .. o_T: row t holds the
+# observation (slots for ObjectZero, the image for EZ-V2), the action taken, the reward received,
+# the search's policy target and root value; row T holds only the final observation. The encoder
+# is frozen, so slots are stored once and reanalysis never re-encodes (SPEC §7).
+# ----------------------------------------------------------------------------------------------
+class Replay:
+    def __init__(self, obs_shape, obs_dtype, action_shape, action_dtype, num_targets, cand_shape):
+        self.size = 0
+        self.specs = {  # name: (shape per row, dtype)
+            "obs": (obs_shape, obs_dtype),
+            "action": (action_shape, action_dtype),
+            "reward": ((), torch.float32),
+            "policy": ((num_targets,), torch.float32),  # improved policy over root actions/candidates
+            "candidates": (cand_shape, torch.float32),  # continuous: the root candidates [M, act_dim]
+            "root_value": ((), torch.float32),
+            "episode_end": ((), torch.long),  # row of the episode's final observation
+            "terminated": ((), torch.bool),  # the episode ended by termination, not the time limit
+            "priority": ((), torch.float32),
+        }
+        self.data = {k: torch.zeros((1024, *s), dtype=d) for k, (s, d) in self.specs.items()}
+
+    def add_episode(self, ep: dict, terminated: bool):
+        """ep: lists per field for T transitions plus the final observation (len(ep['obs']) = T + 1)."""
+        T = len(ep["action"])
+        n = T + 1
+        while self.size + n > len(self.data["obs"]):
+            self.data = {k: torch.cat([v, torch.zeros_like(v)]) for k, v in self.data.items()}
+        s, rows = self.size, slice(self.size, self.size + n)
+        self.data["obs"][rows] = torch.stack(ep["obs"])
+        for k in ("action", "reward", "policy", "candidates", "root_value"):
+            self.data[k][s:s + T] = torch.stack([torch.as_tensor(x) for x in ep[k]]).to(self.data[k].dtype)
+        self.data["episode_end"][rows] = s + T
+        self.data["terminated"][rows] = terminated
+        top = self.data["priority"][:s].max().item() if s else 1.0
+        self.data["priority"][s:s + T] = top  # new data is sampled at the highest priority
+        self.data["priority"][s + T] = 0.0  # a final row starts no unroll
+        self.size += n
+
+    def sample(self, batch_size: int, alpha: float, beta: float, gen: torch.Generator):
+        pr = self.data["priority"][:self.size]
+        idx = torch.multinomial(pr.clamp_min(0) ** alpha, batch_size, replacement=True, generator=gen)
+        w = targets.priority_weights(pr.clamp_min(1e-6), idx, alpha, beta)
+        return idx, w
+
+    def update_priorities(self, idx, prio):
+        self.data["priority"][idx] = prio.detach().float().clamp_min(1e-4)
+
+    def state_dict(self):
+        return {"size": self.size, **{k: v[:self.size].clone() for k, v in self.data.items()}}
+
+    def load_state_dict(self, sd):
+        self.size = int(sd["size"])
+        for k, v in self.data.items():
+            cap = max(1024, self.size)
+            self.data[k] = torch.zeros((cap, *v.shape[1:]), dtype=v.dtype)
+            self.data[k][:self.size] = sd[k]
+
+
+# ----------------------------------------------------------------------------------------------
+# The agent's parts: what the replay stores (frozen slots or images), the networks, the search.
+# ----------------------------------------------------------------------------------------------
+class Observer:
+    """Env observations -> what the net reads: frozen slots (ObjectZero, §4.1) or raw images (EZ-V2)."""
+
+    def __init__(self, cfg: Config, device: torch.device):
+        self.device, self.extractor = device, None
+        if cfg.agent == "objectzero":
+            from minizero.slots import SlotsExtractor
+
+            if not os.path.exists(cfg.slots_checkpoint):
+                raise FileNotFoundError(
+                    f"slots checkpoint {cfg.slots_checkpoint!r} not found; pretrain one with "
+                    f"`python minizero/slots.py pretrain --env {cfg.env}` or pass --slots-checkpoint PATH")
+            self.extractor = SlotsExtractor.from_checkpoint(cfg.slots_checkpoint, str(device))
+
+    def reset(self, indices=None):
+        if self.extractor is not None:
+            self.extractor.reset(indices)
+
+    def __call__(self, obs: np.ndarray) -> torch.Tensor:  # uint8 [E, H, W, 3] -> slots [E, K, D] | images
+        if self.extractor is None:
+            return torch.as_tensor(obs, device=self.device)
+        return self.extractor.step(obs)
+
+
+def net_config(cfg: Config, env, observer: Observer) -> gnn.NetConfig:
+    space = env.action_space
+    act = dict(num_actions=int(space.n)) if hasattr(space, "n") else dict(action_dim=int(space.shape[0]))
+    if cfg.agent == "objectzero":
+        ex = observer.extractor
+        return gnn.NetConfig(arch="objectzero", num_slots=ex.num_slots, slot_dim=ex.slot_dim, hidden=cfg.hidden, **act)
+    return gnn.NetConfig(arch="monolithic", image_size=env.observation_space.shape[0], **act)
+
+
+def run_search(net, x: torch.Tensor, cfg: Config, evaluation: bool, gen: torch.Generator) -> mcts.SearchOutput:
+    """Gumbel search (mcts.py) from the roots x [B, ...] with the learned model."""
+    net.eval()  # BatchNorm of the monolithic net in inference mode
+    with torch.no_grad():
+        root = net.initial_inference(x)
+        n_policy = max(1, cfg.num_candidates // 4)  # EZ-V2: 4 of 16 from the policy, 12 with 3x sigma
+        return mcts.gumbel_search(root, mcts.recurrent_fn_from_net(net), cfg.num_simulations, cfg.num_candidates,
+                                  discount=cfg.discount, evaluation=evaluation, generator=gen,
+                                  num_policy_samples=n_policy, num_wide_samples=cfg.num_candidates - n_policy)
+
+
+def env_action(out: mcts.SearchOutput, i: int):
+    """What env i is sent: the chosen candidate (continuous) or action index (discrete)."""
+    if out.continuous_action is not None:
+        return out.continuous_action[i].cpu().numpy().astype(np.float32)
+    return int(out.action[i])
+
+
+def stored_action(out: mcts.SearchOutput, i: int) -> torch.Tensor:
+    if out.continuous_action is not None:
+        return out.continuous_action[i].cpu()
+    return out.action[i].cpu()
+
+
+# ----------------------------------------------------------------------------------------------
+# The learner: targets (eq. 2-3, targets.py) and the loss of eq. 1 over the unroll.
+# ----------------------------------------------------------------------------------------------
+def scale_grad(x: torch.Tensor, scale: float) -> torch.Tensor:
+    """Identity forward; gradient multiplied by `scale` (MuZero/EZ-V2: 0.5 through each dynamics step)."""
+    return x * scale + x.detach() * (1 - scale)
+
+
+def make_targets(replay: Replay, idx, target_net, cfg: Config, update: int, gen, device):
+    """Value, policy and reward targets for the unroll of every sampled row (eq. 3)."""
+    D, U = replay.data, cfg.num_unroll
+    end = D["episode_end"][idx]
+    rows, state_mask = targets.unroll_rows(idx, end, U)  # [B, U+1]
+    raw = idx[:, None] + torch.arange(U + 1)
+    policy_mask = (raw < end[:, None]).float()  # rows with an action, hence a policy target
+    target_net.eval()
+
+    def values_table(r):  # target-network value v(s) at buffer rows r [B, U+1]
+        with torch.no_grad():
+            return target_net.initial_inference(D["obs"][r.flatten()].to(device)).value.reshape(r.shape).cpu()
+
+    terminated = D["terminated"][idx]
+    z = targets.td_targets_for_unroll(rows, end, terminated, D["reward"], values_table, cfg.td_steps, cfg.discount)
+    policy, cands = D["policy"][rows].clone(), D["candidates"][rows].clone()  # [B, U+1, M], [B, U+1, M, act]
+    # Eq. 3: stale samples (after T1) take the search value of a fresh search (reanalysis).
+    use_td = targets.use_td_mask(update, idx, replay.size, cfg.start_mix_step, cfg.fresh_threshold)
+    stale = (~use_td).nonzero().flatten()[: int(cfg.reanalyze_fraction * len(idx))]
+    if len(stale):
+        r = rows[stale]  # [S, U+1]
+        out = run_search(target_net, D["obs"][r.flatten()].to(device), cfg, evaluation=False, gen=gen)
+        sv = out.search_value.reshape(r.shape).cpu()
+        absorbing = (r == end[stale, None]) & terminated[stale, None]  # a terminal state's value is 0
+        z[stale] = torch.where(absorbing, torch.zeros_like(sv), sv)
+        policy[stale] = out.action_weights.reshape(*r.shape, -1).cpu()
+        if out.candidates is not None:
+            cands[stale] = out.candidates.reshape(*r.shape, *out.candidates.shape[1:]).cpu()
+    return dict(rows=rows, state_mask=state_mask, policy_mask=policy_mask, value=z, policy=policy,
+                candidates=cands, reanalysed=len(stale))
+
+
+def unroll_loss(net, replay: Replay, idx, weights, tg: dict, cfg: Config, device):
+    """Eq. 1 summed over k = 0..U; returns the weighted total, the per-term means and new priorities."""
+    D, U, c = replay.data, cfg.num_unroll, net.config
+    rows = tg["rows"]
+    m_state, m_pol = tg["state_mask"].to(device), tg["policy_mask"].to(device)
+    z, pi, cands = tg["value"].to(device), tg["policy"].to(device), tg["candidates"].to(device)
+    net.train()
+    out = net.initial_inference(D["obs"][idx].to(device))
+    state = out.state
+    terms = {k: torch.zeros(len(idx), device=device) for k in ("value", "reward", "policy", "consistency", "entropy")}
+    for k in range(U + 1):
+        if k > 0:
+            out = net.recurrent_inference(scale_grad(state, 0.5), D["action"][rows[:, k - 1]].to(device))
+            state = out.state
+            r_target = gnn.scalar_to_support(D["reward"][rows[:, k - 1]].to(device), c.reward_support)
+            terms["reward"] += -(r_target * F.log_softmax(out.reward_logits, -1)).sum(-1) * m_state[:, k]
+            with torch.no_grad():  # encoder slots (frozen) or the online encoder, stop-gradient (SimSiam)
+                next_state = net.represent(D["obs"][rows[:, k]].to(device))
+            terms["consistency"] += net.consistency_loss(state, next_state) * m_state[:, k]
+        v_target = gnn.scalar_to_support(z[:, k], c.value_support)
+        terms["value"] += -(v_target * F.log_softmax(out.value_logits, -1)).sum(-1) * m_state[:, k]
+        if c.continuous:
+            mu, sigma = out.policy
+            logp = gnn.squashed_normal_log_prob(mu[:, None], sigma[:, None], cands[:, k])  # [B, M]
+            terms["policy"] += -(pi[:, k] * logp).sum(-1) * m_pol[:, k]
+            terms["entropy"] += -gnn.squashed_normal_entropy(mu, sigma) * m_pol[:, k]
+        else:
+            terms["policy"] += -(pi[:, k] * F.log_softmax(out.policy, -1)).sum(-1) * m_pol[:, k]
+        if k == 0:
+            priority = (out.value.detach() - z[:, 0]).abs()
+    w = {"value": cfg.w_value, "reward": cfg.w_reward, "policy": cfg.w_policy,
+         "consistency": cfg.w_consistency, "entropy": cfg.w_entropy if c.continuous else 0.0}
+    per_sample = sum(w[k] * t for k, t in terms.items()) / (U + 1)
+    total = (weights.to(device) * per_sample).mean()
+    means = {k: t.mean() for k, t in terms.items()}
+    return total, means, priority
+
+
+def check_finite(total, means, update: int, ckpt: str):
+    for name, v in {"total": total, **means}.items():
+        if not torch.isfinite(v):
+            raise FloatingPointError(
+                f"non-finite {name} loss at update {update}; stopping without saving, so the last good "
+                f"checkpoint {ckpt!r} is kept. Try a lower --lr or --max-grad-norm, then --resume.")
+
+
+def make_optimizer(net, cfg: Config):
+    if cfg.optimizer == "sgd":
+        return torch.optim.SGD(net.parameters(), lr=cfg.lr, momentum=0.9, weight_decay=cfg.weight_decay)
+    if cfg.optimizer == "adam":
+        return torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    raise ValueError(f"--optimizer {cfg.optimizer!r} is not known; choose adam or sgd")
+
+
+def planned_updates(cfg: Config) -> int:
+    return max(1, int((cfg.env_steps - cfg.start_training) * cfg.replay_ratio))
+
+
+# ----------------------------------------------------------------------------------------------
+# Acting: batched self-play and evaluation. An env whose episode ended is encoded once more (its
+# final observation, the episode's last row) and reset on the next step, so one extractor call
+# per step serves all envs and slot order is carried within every episode (§4.1).
+# ----------------------------------------------------------------------------------------------
+def make_envs(cfg: Config, n: int) -> list:
+    kw = {}
+    if cfg.max_episode_steps:
+        kw["horizon" if cfg.env == "BlockLifting" else "max_steps"] = cfg.max_episode_steps
+    return [make_env(cfg.env, **kw) for _ in range(n)]
+
+
+class SelfPlay:
+    def __init__(self, cfg: Config, device, seed_offset: int):
+        self.cfg = cfg
+        self.envs = make_envs(cfg, cfg.num_envs)
+        self.observer = Observer(cfg, device)
+        self.obs = np.stack([e.reset(seed=cfg.seed * 1000 + seed_offset + i)[0] for i, e in enumerate(self.envs)])
+        self.episodes = [self._new_episode() for _ in self.envs]
+        self.final = [None] * len(self.envs)  # (terminated, return, success) of an episode awaiting its last row
+        self.returns = np.zeros(len(self.envs))
+
+    @staticmethod
+    def _new_episode():
+        return {k: [] for k in ("obs", "action", "reward", "policy", "candidates", "root_value")}
+
+    def step(self, net, replay: Replay, gen, timers) -> tuple[int, list]:
+        """One batched move in every env; finished episodes go to the replay. Returns (env steps, results)."""
+        t0 = time.perf_counter()
+        x = self.observer(self.obs)
+        t1 = time.perf_counter()
+        out = run_search(net, x, self.cfg, evaluation=False, gen=gen)
+        t2 = time.perf_counter()
+        steps, finished = 0, []
+        reset_ids = []
+        for i, env in enumerate(self.envs):
+            ep = self.episodes[i]
+            ep["obs"].append(x[i].cpu())
+            if self.final[i] is not None:  # x[i] is the final observation: close the episode, reset
+                terminated, ret, success = self.final[i]
+                replay.add_episode(ep, terminated)
+                finished.append((ret, success))
+                self.episodes[i], self.final[i], self.returns[i] = self._new_episode(), None, 0.0
+                self.obs[i] = env.reset()[0]
+                reset_ids.append(i)
+                continue
+            obs, r, term, trunc, info = env.step(env_action(out, i))
+            steps += 1
+            self.returns[i] += r
+            ep["action"].append(stored_action(out, i))
+            ep["reward"].append(float(r))
+            ep["policy"].append(out.action_weights[i].cpu())
+            ep["candidates"].append(out.candidates[i].cpu() if out.candidates is not None else torch.zeros(0))
+            ep["root_value"].append(float(out.search_value[i]))
+            self.obs[i] = obs
+            if term or trunc:
+                self.final[i] = (bool(term), float(self.returns[i]), bool(info.get("is_success", False)))
+        if reset_ids:
+            self.observer.reset(reset_ids)
+        timers["encode"] += t1 - t0
+        timers["search"] += t2 - t1
+        timers["env"] += time.perf_counter() - t2
+        return steps, finished
+
+
+def evaluate(net, cfg: Config, device, envs, gen) -> tuple[float, float]:
+    """Success rate and mean return over cfg.eval_episodes episodes, no Gumbel noise (paper Fig. 2).
+
+    The same episode seeds every evaluation (10_000 + episode number), so curves compare like with like.
+    """
+    observer = Observer(cfg, device)
+    E, n = len(envs), cfg.eval_episodes
+    started = min(E, n)
+    obs = np.stack([envs[i].reset(seed=10_000 + i)[0] for i in range(started)])
+    active, returns, results = list(range(started)), np.zeros(started), []
+    while active:
+        x = observer(obs)
+        out = run_search(net, x, cfg, evaluation=True, gen=gen)
+        reset_ids = []
+        for i in list(active):
+            o, r, term, trunc, info = envs[i].step(env_action(out, i))
+            returns[i] += r
+            obs[i] = o
+            if term or trunc:
+                results.append((bool(info.get("is_success", False)), returns[i]))
+                returns[i] = 0.0
+                if started < n:
+                    obs[i] = envs[i].reset(seed=10_000 + started)[0]
+                    started += 1
+                    reset_ids.append(i)
+                else:
+                    active.remove(i)
+        if reset_ids:
+            observer.reset(reset_ids)
+    success = float(np.mean([s for s, _ in results]))
+    return success, float(np.mean([r for _, r in results]))
+
+
+# ----------------------------------------------------------------------------------------------
+# Plumbing at the edge: checkpoints (atomic; loaded with weights_only=True), the CSV log, the loop.
+# ----------------------------------------------------------------------------------------------
+LOG_FIELDS = ["env_steps", "updates", "wall_time", "success_rate", "mean_return", "train_success", "loss_total",
+              "loss_value", "loss_reward", "loss_policy", "loss_consistency", "reanalysed", "time_encode",
+              "time_search", "time_env", "time_learn", "time_eval"]
+
+
+def write_csv(path: str, rows: list[dict]):
+    lines = [",".join(LOG_FIELDS)] + [",".join(str(r.get(f, "")) for f in LOG_FIELDS) for r in rows]
+    atomic_write_text("\n".join(lines) + "\n", path)
+
+
+def load_checkpoint(path: str) -> dict:
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"--resume: no checkpoint at {path!r}; start without --resume or pass the --run-dir "
+                                f"of an earlier run")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise ValueError(f"checkpoint {path!r} is corrupt or not a minizero training checkpoint "
+                         f"({type(e).__name__}: {e}); delete it to start over") from e
+    if not isinstance(ck, dict) or ck.get("format") != "minizero.train/1":
+        raise ValueError(f"{path!r} is not a minizero training checkpoint (format minizero.train/1)")
+    return ck
+
+
+def train(cfg: Config) -> dict:
+    device = pick_device(cfg.device)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    ckpt_path, csv_path = os.path.join(cfg.run_dir, "checkpoint.pt"), os.path.join(cfg.run_dir, "progress.csv")
+    random.seed(cfg.seed), np.random.seed(cfg.seed), torch.manual_seed(cfg.seed)
+    gen = torch.Generator(device=device).manual_seed(cfg.seed)
+    ck = load_checkpoint(ckpt_path) if cfg.resume else None
+    counters = dict(env_steps=0, updates=0, resumes=0, wall_time=0.0)
+    if ck is not None:
+        counters = dict(ck["counters"], resumes=ck["counters"]["resumes"] + 1)
+    # Partial episodes are not in the buffer: a resumed run starts fresh episodes (new seeds).
+    play = SelfPlay(cfg, device, seed_offset=100 * counters["resumes"])
+    eval_envs = make_envs(cfg, min(cfg.eval_episodes, 8))
+    net = gnn.make_net(net_config(cfg, play.envs[0], play.observer)).to(device)
+    obs_shape = play.observer(play.obs[:1]).shape[1:]
+    play.observer.reset()
+    c = net.config
+    act_shape, act_dtype = ((c.action_dim,), torch.float32) if c.continuous else ((), torch.long)
+    M = cfg.num_candidates if c.continuous else c.num_actions
+    replay = Replay(obs_shape, torch.uint8 if cfg.agent == "ez-v2" else torch.float32, act_shape, act_dtype, M,
+                    (M, c.action_dim) if c.continuous else (0,))
+    target_net = gnn.make_net(c).to(device)
+    opt = make_optimizer(net, cfg)
+    rows: list[dict] = []
+    if ck is not None:
+        net.load_state_dict(ck["net"]), target_net.load_state_dict(ck["target_net"])
+        opt.load_state_dict(ck["optimizer"]), replay.load_state_dict(ck["replay"])
+        gen.set_state(ck["generator"]), torch.set_rng_state(ck["torch_rng"])
+        rows = ck["log"]
+    else:
+        target_net.load_state_dict(net.state_dict())
+    target_net.requires_grad_(False)
+    total_updates = planned_updates(cfg)
+    warmup = max(1, total_updates // 100) if cfg.optimizer == "sgd" else 0  # OZ-fork: 1% warm-up
+
+    def save():
+        atomic_torch_save({"format": "minizero.train/1", "config": dataclasses.asdict(cfg), "net_config": c.to_dict(),
+                           "net": net.state_dict(), "target_net": target_net.state_dict(),
+                           "optimizer": opt.state_dict(), "replay": replay.state_dict(), "generator": gen.get_state(),
+                           "torch_rng": torch.get_rng_state(), "counters": dict(counters), "log": rows}, ckpt_path)
+
+    from tqdm import tqdm
+
+    timers = dict(encode=0.0, search=0.0, env=0.0, learn=0.0, eval=0.0)
+    acc = {k: 0.0 for k in ("total", "value", "reward", "policy", "consistency", "reanalysed", "n")}
+    recent: list[tuple[float, bool]] = []
+    start = time.perf_counter() - counters["wall_time"]
+    next_eval = (counters["env_steps"] // cfg.eval_interval + 1) * cfg.eval_interval
+    next_ckpt = (counters["env_steps"] // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
+    bar = tqdm(total=cfg.env_steps, initial=counters["env_steps"], desc=f"{cfg.agent} {cfg.env}", unit="step",
+               disable=None)
+    last_success = float("nan")
+
+    def log_row():
+        nonlocal last_success
+        t = time.perf_counter()
+        success, ret = evaluate(net, cfg, device, eval_envs, gen)
+        timers["eval"] += time.perf_counter() - t
+        last_success = success
+        n = max(acc["n"], 1)
+        rows.append({"env_steps": counters["env_steps"], "updates": counters["updates"],
+                     "wall_time": round(time.perf_counter() - start, 1), "success_rate": round(success, 4),
+                     "mean_return": round(ret, 4),
+                     "train_success": round(float(np.mean([s for _, s in recent[-50:]])), 4) if recent else "",
+                     **{f"loss_{k}": round(acc[k] / n, 5) for k in ("total", "value", "reward", "policy", "consistency")},
+                     "reanalysed": int(acc["reanalysed"]), **{f"time_{k}": round(v, 1) for k, v in timers.items()}})
+        for k in acc:
+            acc[k] = 0.0
+        write_csv(csv_path, rows)
+
+    try:
+        while counters["env_steps"] < cfg.env_steps:
+            steps, finished = play.step(net, replay, gen, timers)
+            counters["env_steps"] += steps
+            recent += finished
+            bar.update(steps)
+            # Learn at the replay ratio once enough transitions are in the buffer.
+            owed = int((counters["env_steps"] - cfg.start_training) * cfg.replay_ratio)
+            while counters["updates"] < owed and replay.size > cfg.batch_size:
+                t = time.perf_counter()
+                u = counters["updates"]
+                if warmup:
+                    for g in opt.param_groups:
+                        g["lr"] = cfg.lr * min(1.0, (u + 1) / warmup)
+                idx, weights = replay.sample(cfg.batch_size, cfg.priority_alpha, cfg.priority_beta, gen)
+                tg = make_targets(replay, idx, target_net, cfg, u, gen, device)
+                total, means, prio = unroll_loss(net, replay, idx, weights, tg, cfg, device)
+                check_finite(total, means, u, ckpt_path)
+                opt.zero_grad(set_to_none=True)
+                total.backward()
+                torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
+                opt.step()
+                replay.update_priorities(idx, prio.cpu())
+                counters["updates"] += 1
+                if counters["updates"] % cfg.target_update_interval == 0:
+                    target_net.load_state_dict(net.state_dict())
+                acc["total"] += total.item()
+                for k in ("value", "reward", "policy", "consistency"):
+                    acc[k] += means[k].item()
+                acc["reanalysed"] += tg["reanalysed"]
+                acc["n"] += 1
+                timers["learn"] += time.perf_counter() - t
+            counters["wall_time"] = time.perf_counter() - start
+            if counters["env_steps"] >= next_eval:
+                log_row()
+                next_eval += cfg.eval_interval
+                bar.set_postfix(success=f"{last_success:.2f}", updates=counters["updates"])
+            if counters["env_steps"] >= next_ckpt:
+                save()
+                next_ckpt += cfg.checkpoint_interval
+        if not rows or rows[-1]["env_steps"] != counters["env_steps"]:
+            log_row()
+        counters["wall_time"] = time.perf_counter() - start
+        save()
+    except KeyboardInterrupt:
+        counters["wall_time"] = time.perf_counter() - start
+        save()
+        print(f"\ninterrupted: saved {ckpt_path} at {counters['env_steps']} env steps; continue with "
+              f"--run-dir {cfg.run_dir} --resume", file=sys.stderr)
+    finally:
+        bar.close()
+    result = {"env_steps": counters["env_steps"], "updates": counters["updates"], "success_rate": last_success,
+              "csv": csv_path, "checkpoint": ckpt_path}
+    print(f"done: {result['env_steps']} env steps, {result['updates']} updates, "
+          f"eval success rate {last_success:.3f} -> {csv_path}")
+    return result
+
+
+def main(argv: list[str] | None = None):
+    try:
+        cfg = parse_config(sys.argv[1:] if argv is None else argv)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}")
+    train(cfg)
+
+
+if __name__ == "__main__":
+    main()

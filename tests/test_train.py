@@ -1,0 +1,152 @@
+"""train.py end to end at a tiny budget: each agent and env finishes and writes its CSV and checkpoint;
+resume continues the counters; the same seed gives the same first losses; bad input is refused clearly."""
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from minizero import train
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TINY_FLAGS = {"num-envs": 2, "num-simulations": 4, "num-candidates": 4, "hidden": 32, "batch-size": 8,
+              "start-training": 16, "replay-ratio": 0.5, "eval-episodes": 2, "eval-interval": 1000,
+              "checkpoint-interval": 1000, "target-update-interval": 5, "start-mix-step": 3, "fresh-threshold": 10,
+              "reanalyze-fraction": 0.5, "max-episode-steps": 12, "threads": 1}
+
+
+def tiny(**overrides):
+    """CLI flags of a run small enough for a test; overrides use underscores (checkpoint_interval=20)."""
+    flags = dict(TINY_FLAGS, **{k.replace("_", "-"): v for k, v in overrides.items()})
+    return [x for k, v in flags.items() for x in (f"--{k}", str(v))]
+
+
+TINY = tiny()
+
+
+@pytest.fixture(scope="module")
+def slots_ckpt(tmp_path_factory):
+    """The shipped slots checkpoint of an env, or (if none is shipped) a tiny SLATE pretrained here."""
+    made = {}
+
+    def get(env):
+        path = os.path.join(ROOT, "data", "slots", f"{env}_slate.pt")
+        if os.path.exists(path):
+            return path
+        if env not in made:
+            d = tmp_path_factory.mktemp(f"slots_{env}")
+            subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "slots.py"), "pretrain", "--env", env,
+                            "--frames", "64", "--steps", "4", "--eval-every", "4", "--threads", "1",
+                            "--out", str(d / "slate.pt"), "--frames-path", str(d / "frames.npz")],
+                           cwd=ROOT, check=True, capture_output=True, timeout=300)
+            made[env] = str(d / "slate.pt")
+        return made[env]
+    return get
+
+
+def run_train(args, tmp_path, timeout=420):
+    cmd = [sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir", str(tmp_path)] + args
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def read_csv(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("env,agent", [("Shapes2D", "objectzero"), ("Shapes2D", "ez-v2"),
+                                       ("ObjectReaching", "objectzero"), ("ObjectReaching", "ez-v2")])
+def test_tiny_run_writes_csv_and_checkpoint(env, agent, tmp_path, slots_ckpt):
+    extra = ["--slots-checkpoint", slots_ckpt(env)] if agent == "objectzero" else []
+    run_train(["--env", env, "--agent", agent, "--env-steps", "60"] + TINY + extra, tmp_path)
+    rows = read_csv(tmp_path / "progress.csv")
+    assert int(rows[-1]["env_steps"]) >= 60
+    assert int(rows[-1]["updates"]) > 0  # it learned, not only acted
+    assert 0.0 <= float(rows[-1]["success_rate"]) <= 1.0
+    ck = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))
+    assert ck["counters"]["env_steps"] == int(rows[-1]["env_steps"])
+    assert ck["replay"]["size"] > 24  # transitions plus the final row of each finished episode
+
+
+def test_resume_continues_counters(tmp_path):
+    args = ["--env", "Shapes2D", "--agent", "ez-v2"] + TINY
+    run_train(args + ["--env-steps", "30"], tmp_path)
+    first = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]
+    run_train(args + ["--env-steps", "60", "--resume"], tmp_path)
+    ck = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))
+    c = ck["counters"]
+    assert first["env_steps"] >= 30 and c["env_steps"] >= 60 and c["resumes"] == 1
+    # the learner owes updates by the replay ratio over all env steps, across the resume
+    assert c["updates"] == int((c["env_steps"] - 16) * 0.5)
+    rows = read_csv(tmp_path / "progress.csv")
+    assert [int(r["env_steps"]) for r in rows] == sorted(int(r["env_steps"]) for r in rows)
+    assert int(rows[0]["env_steps"]) == first["env_steps"]  # the first run's log is kept
+
+
+def test_ctrl_c_saves_a_checkpoint_that_resumes(tmp_path):
+    args = ["--env", "Shapes2D", "--agent", "ez-v2"] + tiny(checkpoint_interval=20)
+    cmd = [sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir", str(tmp_path),
+           "--env-steps", "100000"] + args
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while not os.path.exists(tmp_path / "checkpoint.pt") and proc.poll() is None and time.time() < deadline:
+        time.sleep(1)  # the first periodic checkpoint shows the loop is running
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert "interrupted: saved" in err, err[-2000:]
+    c = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]
+    assert 20 <= c["env_steps"] < 100000
+    run_train(args + ["--env-steps", str(c["env_steps"] + 10), "--resume"], tmp_path)
+    c2 = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]
+    assert c2["env_steps"] >= c["env_steps"] + 10 and c2["updates"] >= c["updates"] and c2["resumes"] == 1
+
+
+def test_same_seed_same_first_losses(tmp_path):
+    def losses(d):
+        cfg = train.parse_config(["--env", "Shapes2D", "--agent", "ez-v2", "--env-steps", "40", "--run-dir", str(d),
+                                  "--seed", "3"] + TINY)
+        train.train(cfg)
+        return [(r["loss_total"], r["loss_value"], r["loss_policy"]) for r in read_csv(d / "progress.csv")]
+
+    a, b = losses(tmp_path / "a"), losses(tmp_path / "b")
+    assert a == b and float(a[0][0]) > 0
+
+
+def test_bad_cli_values_are_refused(tmp_path):
+    for args, needle in [(["--agent", "alphazero"], "--agent"), (["--preset", "gpu"], "--preset"),
+                         (["--env-steps", "0"], "--env-steps"), (["--env", "Pong"], "ObjectReaching")]:
+        proc = subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir",
+                               str(tmp_path)] + args, cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert proc.returncode != 0 and needle in proc.stderr, (args, proc.stderr[-1500:])
+
+
+def test_missing_slots_checkpoint_names_the_fix(tmp_path):
+    cfg = train.parse_config(["--env", "Shapes2D", "--slots-checkpoint", str(tmp_path / "none.pt"),
+                              "--run-dir", str(tmp_path)])
+    with pytest.raises(FileNotFoundError, match="slots.py pretrain"):
+        train.train(cfg)
+
+
+def test_resume_from_corrupt_checkpoint_is_refused(tmp_path):
+    (tmp_path / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="corrupt"):
+        train.load_checkpoint(str(tmp_path / "checkpoint.pt"))
+
+
+def test_non_finite_loss_names_the_term():
+    means = {"value": torch.tensor(1.0), "policy": torch.tensor(float("nan"))}
+    with pytest.raises(FloatingPointError, match="non-finite policy loss"):
+        train.check_finite(torch.tensor(1.0), means, 7, "runs/x/checkpoint.pt")
+
+
+def test_scale_grad_halves_the_gradient_only():
+    x = torch.ones(3, requires_grad=True)
+    y = train.scale_grad(x, 0.5)
+    y.sum().backward()
+    assert torch.equal(y, torch.ones(3)) and torch.allclose(x.grad, torch.full((3,), 0.5))
