@@ -1,0 +1,576 @@
+"""Environments of ObjectZero (paper §5): Object Reaching, Block Lifting, Shapes2D Navigation5x5.
+
+All three are gymnasium envs with pixels in: observation uint8 [H, W, 3] (64x64 by default, `size=`),
+and the simulator's ground-truth object masks in info["segmentation"] (uint8 [H, W]: 0 = background,
+one id >= 1 per object, the robot counts as an object), so object discovery can be scored by FG-ARI
+(§3). info["is_success"] says whether the task is solved.
+
+  ObjectReaching  pybullet TriFinger finger must touch the blue cube among 3 distractor cubes
+                  [OCRL envs/cw_envs/target.py, OZ-fork]: Box(3) joint-position targets, frame skip 10,
+                  reward 1 and end on the target, end with 0 on a distractor, 125 steps.
+  BlockLifting    robosuite Lift, Panda, dense shaped reward, OSC_POSITION, 20 Hz, 125 steps, Box(4).
+  Shapes2D        ROCA's Navigation5x5: push 4 shapes into a fixed goal shape, Discrete(16), 100 steps.
+
+Touch rule of ObjectReaching (CausalWorld's reaching test, as in OCRL's SingleFingerReachTask): the
+fingertip p touches a cube with centre c when mean_i |p_i - c_i| < 0.021 m. The cubes are
+non-colliding (visual-only) bodies, as in CausalWorld's silhouette objects.
+
+Run:
+    python minizero/envs.py collect --env ObjectReaching --frames 20000 --out data/frames/reach.npz
+    python minizero/envs.py show --env BlockLifting --out data/env_BlockLifting.png  # frame + mask
+In code: `make_env("Shapes2D")`, or `gymnasium.make("minizero/Shapes2D-v0")` after `import minizero.envs`.
+"""
+import os
+
+# MuJoCo picks its GL backend when first imported, so this must run before anything imports mujoco or
+# robosuite. EGL and OSMesa both work here in software (Mesa llvmpipe); EGL measured 5-20% faster
+# (benchmarks/RESULTS.md) and uses the GPU where there is one. Set MUJOCO_GL=osmesa to override.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import argparse
+import atexit
+import math
+import tempfile
+import weakref
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+
+def _check_box_action(action, dim: int) -> np.ndarray:
+    """Validate a continuous action where it enters step(); out-of-range values are clipped to [-1, 1]."""
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape != (dim,):
+        raise ValueError(f"action has shape {a.shape}, expected ({dim},): pass one value in [-1, 1] per "
+                         f"action dimension (env.action_space = Box(-1, 1, ({dim},)))")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action {a} contains NaN or inf; the policy produced invalid numbers")
+    return np.clip(a, -1.0, 1.0)
+
+
+# ============================== Object Reaching (pybullet) ==============================
+# TriFinger Edu finger [robot-properties-fingers xacro/edu/fingeredu_macro.xacro, trifingeredu.urdf.xacro].
+FINGER_HEIGHT = 0.283            # joint 1 above the floor (0.363 - 0.08)
+FINGER_RADIUS = -0.0455          # finger base offset from the arena centre (-(0.0195 + 0.006 + 0.02))
+FINGER_ANGLE = math.radians(120)  # the "120" finger = CausalWorld finger 1, the one that moves
+JOINT_LOW = np.array([-1.57, -1.2, -3.0])   # CausalWorld TriFingerAction joint-position bounds that
+JOINT_HIGH = np.array([1.0, 1.57, 3.0])     # actions in [-1, 1] map to (inside URDF +-pi/2, +-pi/2, +-pi)
+JOINTS_RAISED = np.array([-1.56, -0.08, -2.7])  # start pose (CausalWorld joint_positions_raised)
+KP = np.array([10.0, 10.0, 10.0])                # CausalWorld position gains,
+KD = np.array([0.1, 0.3, 0.001]) + np.array([0.08, 0.08, 0.04])  # velocity gains + safety damping
+MAX_TORQUE = 0.36                # N m, CausalWorld motor limit
+SIM_DT = 1.0 / 250               # CausalWorld physics step; frame skip 10 -> 25 Hz control
+CUBE_SIZE = 0.055                # cube side [OCRL]
+REACH_THRESHOLD = 0.021          # mean abs distance tip - cube centre [CausalWorld reaching task]
+CUBE_GAP = 0.065                 # cube centres differ by >= this in x or y [OCRL _get_random_positions]
+CUBE_MAX_RADIUS = 0.15           # CausalWorld stage.random_position radius, area-uniform
+CUBE_ANGLES = (-3.14, 3.14 / 4)  # angle limits OCRL passes to random_position ("hard" mode)
+COLORS = {"blue": (0.0, 0.0, 1.0), "green": (0.0, 0.5, 0.0), "yellow": (1.0, 1.0, 0.0), "red": (1.0, 0.0, 0.0)}
+TARGET_COLOR = "blue"            # OCRL cw-target-N4C4S1S1-hard: target blue, distractors from the rest
+# Camera: oblique view from the side the cubes are sampled on, framing arena and finger tightly.
+CAMERA_EYE, CAMERA_TARGET, CAMERA_FOV = (0.10, -0.42, 0.52), (0.0, 0.0, 0.09), 50.0
+LIGHT_DIRECTION = (0.0, 0.0, 1.0)  # light from above; shadows off: they halve the speed and add noise
+
+
+def _rot(axis: int, a: float) -> np.ndarray:
+    """3x3 rotation by angle a about coordinate axis 0 (x), 1 (y) or 2 (z)."""
+    c, s = math.cos(a), math.sin(a)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    r = np.eye(3)
+    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+    return r
+
+
+_FINGER_BASE = np.array([FINGER_RADIUS * math.cos(-FINGER_ANGLE), FINGER_RADIUS * math.sin(-FINGER_ANGLE),
+                         FINGER_HEIGHT])
+_FINGER_YAW = _rot(2, -FINGER_ANGLE)
+
+
+def fingertip_position(q) -> np.ndarray:
+    """World position [3] of the fingertip at joint angles q [3] (forward kinematics of the URDF)."""
+    p = np.array([0.0, -0.03745, -0.16]) + _rot(1, q[2]) @ np.array([0.0, -0.008, -0.16])  # joint 3 -> tip
+    p = np.array([0.0, -0.014, 0.0]) + _rot(1, q[1]) @ p                                   # joint 2
+    return _FINGER_BASE + _FINGER_YAW @ (_rot(0, -q[0]) @ p)      # joint 1 turns about -x
+
+
+def finger_ik(target, q0=None, restarts: int = 6, iters: int = 60, seed: int = 0) -> np.ndarray:
+    """Joint angles [3] inside JOINT_LOW..HIGH whose fingertip is nearest `target` (damped least squares),
+    starting from q0 (keeps the elbow on q0's side) and then from random starts until one is exact."""
+    rng, target = np.random.default_rng(seed), np.asarray(target, dtype=np.float64)
+    starts = ([np.asarray(q0, dtype=np.float64)] if q0 is not None else []) + \
+        [rng.uniform(JOINT_LOW, JOINT_HIGH) for _ in range(restarts)]
+    best_q, best_err = None, np.inf
+    for q in starts:
+        for _ in range(iters):
+            tip = fingertip_position(q)
+            jac = np.stack([(fingertip_position(q + 1e-6 * e) - tip) / 1e-6 for e in np.eye(3)], 1)  # [3, 3]
+            q = np.clip(q + jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(3), target - tip),
+                        JOINT_LOW, JOINT_HIGH)
+        err = np.abs(fingertip_position(q) - target).mean()
+        if err < best_err:
+            best_q, best_err = q, err
+        if err < 1e-5:
+            break
+    return best_q
+
+
+def _link(name, mass, com, visual, collision="", inertia="1e-5 1e-5 1e-5"):
+    ixx, iyy, izz = inertia.split()
+    return (f'<link name="{name}"><inertial><origin xyz="{com}"/><mass value="{mass}"/>'
+            f'<inertia ixx="{ixx}" iyy="{iyy}" izz="{izz}" ixy="0" ixz="0" iyz="0"/></inertial>'
+            f'{visual}{collision}</link>')
+
+
+def _geom(kind, origin, geometry, material="", rpy="0 0 0"):
+    mat = f'<material name="{material}"/>' if material else ""
+    return f'<{kind}><origin xyz="{origin}" rpy="{rpy}"/><geometry>{geometry}</geometry>{mat}</{kind}>'
+
+
+def _joint(name, parent, child, origin, axis, limit):
+    return (f'<joint name="{name}" type="revolute"><parent link="{parent}"/><child link="{child}"/>'
+            f'<origin xyz="{origin}"/><axis xyz="{axis}"/>'
+            f'<limit lower="{-limit}" upper="{limit}" effort="{MAX_TORQUE}" velocity="100"/></joint>')
+
+
+# Joint origins, axes, limits and masses are the FingerEdu URDF's; the links are drawn as capsules.
+_CAPSULE_MID, _CAPSULE_LOW = '<capsule radius="0.013" length="0.14"/>', '<capsule radius="0.009" length="0.15"/>'
+FINGER_URDF = "".join([
+    '<robot name="finger_edu">',
+    '<material name="light"><color rgba="0.85 0.85 0.88 1"/></material>',
+    '<material name="dark"><color rgba="0.3 0.3 0.33 1"/></material>',
+    _link("base", 0, "0 0 0", _geom("visual", "-0.03 0.0 0.035", '<box size="0.11 0.06 0.05"/>', "dark")),
+    _link("upper", 0.14854, "-0.079 0 0", _geom("visual", "-0.02 -0.01 0", '<cylinder radius="0.02" length="0.07"/>',
+                                               "dark", rpy="0 1.5708 0")),
+    _link("middle", 0.14854, "0 -0.019 -0.079", _geom("visual", "0 -0.019 -0.08", _CAPSULE_MID, "light"),
+          inertia="0.00041 0.00041 0.00003"),
+    _link("lower", 0.0307, "0 -0.009 -0.089", _geom("visual", "0 -0.004 -0.08", _CAPSULE_LOW, "light"),
+          _geom("collision", "0 -0.004 -0.08", _CAPSULE_LOW), inertia="0.00012 0.00012 0.000001"),
+    _link("tip", 0.01, "0 0 0", _geom("visual", "0 0 0", '<sphere radius="0.012"/>', "dark"),
+          _geom("collision", "0 0 0", '<sphere radius="0.011"/>')),
+    _joint("joint_1", "base", "upper", "0 0 0", "-1 0 0", math.pi / 2),
+    _joint("joint_2", "upper", "middle", "0 -0.014 0", "0 1 0", math.pi / 2),
+    _joint("joint_3", "middle", "lower", "0 -0.03745 -0.16", "0 1 0", math.pi),
+    '<joint name="lower_to_tip" type="fixed"><parent link="lower"/><child link="tip"/>'
+    '<origin xyz="0 -0.008 -0.16"/></joint>',
+    '</robot>'])
+
+
+def sample_cube_positions(rng: np.random.Generator, num: int = 4) -> np.ndarray:
+    """Random non-overlapping cube centres [num, 3] on the floor, in CausalWorld's sampling region."""
+    out = []
+    while len(out) < num:
+        angle, radius = rng.uniform(*CUBE_ANGLES), math.sqrt(rng.uniform(0.0, CUBE_MAX_RADIUS ** 2))
+        p = np.array([radius * math.cos(angle), radius * math.sin(angle), CUBE_SIZE / 2])
+        if all(np.abs(p[:2] - o[:2]).max() >= CUBE_GAP for o in out):
+            out.append(p)
+    return np.stack(out)
+
+
+class ObjectReachingEnv(gym.Env):
+    """One TriFinger finger (the other two absent) touches the blue cube; image observation only."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+    num_cubes = 4
+
+    def __init__(self, size: int = 64, max_steps: int = 125, frame_skip: int = 10, segmentation: bool = True,
+                 render_mode: str | None = None):
+        import pybullet
+        from pybullet_utils import bullet_client
+        self.size, self.max_steps, self.frame_skip = size, max_steps, frame_skip
+        self.segmentation, self.render_mode = segmentation, render_mode
+        self.observation_space = spaces.Box(0, 255, (size, size, 3), np.uint8)
+        self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+        self._pb = pybullet
+        p = self._p = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        p.setGravity(0, 0, -9.81)
+        p.setTimeStep(SIM_DT)
+        floor_shape = p.createCollisionShape(pybullet.GEOM_BOX, halfExtents=[3.0, 3.0, 0.01])
+        floor_vis = p.createVisualShape(pybullet.GEOM_BOX, halfExtents=[3.0, 3.0, 0.01], rgbaColor=[0.42, 0.4, 0.38, 1])
+        self._floor = p.createMultiBody(0, floor_shape, floor_vis, basePosition=[0, 0, -0.01])
+        with tempfile.NamedTemporaryFile("w", suffix=".urdf") as f:  # pybullet loads URDFs from files only
+            f.write(FINGER_URDF)
+            f.flush()
+            self._finger = p.loadURDF(f.name, _FINGER_BASE.tolist(), p.getQuaternionFromEuler([0, 0, -FINGER_ANGLE]),
+                                      useFixedBase=True, flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
+        self._joints, self._tip_link = [0, 1, 2], 3
+        # Torque control through our own PD loop (CausalWorld's): switch off pybullet's default motors.
+        p.setJointMotorControlArray(self._finger, self._joints, pybullet.VELOCITY_CONTROL, forces=[0.0] * 3)
+        half = [CUBE_SIZE / 2] * 3
+        self._cubes = [p.createMultiBody(0, -1, p.createVisualShape(pybullet.GEOM_BOX, halfExtents=half),
+                                         basePosition=[0, 0, -1]) for _ in range(self.num_cubes)]
+        # segmentation ids: finger 1, cubes 2..5; floor and empty pixels 0
+        self._seg_lut = np.zeros(max(self._cubes) + 2, dtype=np.uint8)
+        self._seg_lut[self._finger + 1] = 1
+        for i, c in enumerate(self._cubes):
+            self._seg_lut[c + 1] = 2 + i
+        self._view = p.computeViewMatrix(CAMERA_EYE, CAMERA_TARGET, [0, 0, 1])
+        self._proj = p.computeProjectionMatrixFOV(CAMERA_FOV, 1.0, 0.05, 10.0)
+        self._cube_pos = np.zeros((self.num_cubes, 3))
+        self._target, self._t, self._last = 0, 0, None
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        p = self._p
+        for j, q in zip(self._joints, JOINTS_RAISED):
+            p.resetJointState(self._finger, j, q, 0.0)
+        self._cube_pos = sample_cube_positions(self.np_random, self.num_cubes)
+        self._target = int(self.np_random.integers(self.num_cubes))
+        others = [c for c in COLORS if c != TARGET_COLOR]
+        for i, (cube, pos) in enumerate(zip(self._cubes, self._cube_pos)):
+            color = TARGET_COLOR if i == self._target else others[self.np_random.integers(len(others))]
+            p.resetBasePositionAndOrientation(cube, pos.tolist(), [0, 0, 0, 1])
+            p.changeVisualShape(cube, -1, rgbaColor=[*COLORS[color], 1.0])
+        self._t = 0
+        return self._observe(False)
+
+    def _simulate(self, action) -> tuple[float, bool, bool]:
+        """Advance physics by one env step (frame_skip PD-controlled sim steps); returns reward, touched target,
+        touched any cube. This is everything step() does except rendering."""
+        a = _check_box_action(action, 3)
+        q_target = JOINT_LOW + (a + 1.0) / 2.0 * (JOINT_HIGH - JOINT_LOW)
+        p = self._p
+        for _ in range(self.frame_skip):
+            states = p.getJointStates(self._finger, self._joints)
+            q, qd = np.array([s[0] for s in states]), np.array([s[1] for s in states])
+            torque = np.clip(KP * (q_target - q) - KD * qd, -MAX_TORQUE, MAX_TORQUE)
+            p.setJointMotorControlArray(self._finger, self._joints, self._pb.TORQUE_CONTROL, forces=torque.tolist())
+            p.stepSimulation()
+        self._t += 1
+        touched = np.abs(self._cube_pos - self.tip_position()).mean(axis=1) < REACH_THRESHOLD  # [4]
+        return float(touched[self._target]), bool(touched[self._target]), bool(touched.any())
+
+    def step(self, action):
+        reward, success, touched_any = self._simulate(action)
+        obs, info = self._observe(success)
+        return obs, reward, touched_any, (not touched_any) and self._t >= self.max_steps, info
+
+    def tip_position(self) -> np.ndarray:
+        """Fingertip world position [3] from the simulator."""
+        return np.array(self._p.getLinkState(self._finger, self._tip_link, computeForwardKinematics=True)[4])
+
+    def joint_positions(self) -> np.ndarray:
+        return np.array([s[0] for s in self._p.getJointStates(self._finger, self._joints)])
+
+    def _observe(self, success: bool):
+        pb = self._pb
+        flags = 0 if self.segmentation else pb.ER_NO_SEGMENTATION_MASK
+        _, _, rgba, _, seg = self._p.getCameraImage(
+            self.size, self.size, self._view, self._proj, renderer=pb.ER_TINY_RENDERER, flags=flags,
+            shadow=0, lightDirection=LIGHT_DIRECTION)
+        obs = np.ascontiguousarray(np.asarray(rgba, dtype=np.uint8).reshape(self.size, self.size, 4)[..., :3])
+        info = {"is_success": success, "target_id": 2 + self._target}
+        if self.segmentation:
+            info["segmentation"] = self._seg_lut[np.asarray(seg).reshape(self.size, self.size) + 1]
+        self._last = obs
+        return obs, info
+
+    def render(self):
+        return self._last
+
+    def close(self):
+        if getattr(self, "_p", None) is not None:
+            self._p.disconnect()
+            self._p = None
+
+
+# ============================== Block Lifting (robosuite Lift) ==============================
+# Our camera: robosuite's "frontview" moved closer so gripper and cube fill a 64x64 frame (the stock
+# frontview shows the cube as ~2 pixels). Visual presets, timed in benchmarks/RESULTS.md:
+#   "faithful"  robosuite's look: visual meshes (168k triangles), 4x MSAA, reflections, skybox
+#   "fast"      the same meshes without MSAA / reflections / skybox (looks the same at 64 px)
+#   "lowpoly"   arm and mount drawn with their collision meshes (grey), gripper and cube as in "fast"
+# Default "lowpoly": 54 env steps/s at 64 px against 22 ("fast") and 11 ("faithful"); 2 loaded CPU cores.
+LIFT_CAMERA_EYE, LIFT_CAMERA_TARGET, LIFT_CAMERA_FOVY = (0.42, -0.12, 1.12), (-0.06, 0.0, 0.92), 42.0
+LIFT_VISUALS = ("faithful", "fast", "lowpoly")
+
+
+class BlockLiftingEnv(gym.Env):
+    """robosuite Lift (Panda, dense reward, OSC_POSITION, 20 Hz, 125 steps) behind the gymnasium API."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(self, size: int = 64, visuals: str = "lowpoly", segmentation: bool = True, horizon: int = 125,
+                 render_mode: str | None = None):
+        if visuals not in LIFT_VISUALS:
+            raise ValueError(f"visuals={visuals!r}; expected one of {LIFT_VISUALS}")
+        import mujoco
+        import robosuite
+        from robosuite.controllers import load_part_controller_config
+        from robosuite.controllers.composite.composite_controller_factory import refactor_composite_controller_config
+        self._mj, self.size, self.segmentation, self.render_mode = mujoco, size, segmentation, render_mode
+        controller = refactor_composite_controller_config(
+            load_part_controller_config(default_controller="OSC_POSITION"), "Panda", ["right"])
+        # Cameras are rendered by us (mujoco.Renderer), so robosuite computes no image observables.
+        self._env = robosuite.make(
+            "Lift", robots="Panda", controller_configs=controller, reward_shaping=True, horizon=horizon,
+            control_freq=20, hard_reset=False, has_renderer=False, has_offscreen_renderer=False,
+            use_camera_obs=False, use_object_obs=False, ignore_done=False)
+        self._env.reset()
+        m, self._data = self._env.sim.model._model, self._env.sim.data._data
+        low, high = self._env.action_spec
+        self.action_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        self.observation_space = spaces.Box(0, 255, (size, size, 3), np.uint8)
+        # segmentation ids: robot (arm, gripper, mount) 1, cube 2
+        geom_ids = self._env.model.instances_to_ids
+        self._seg_lut = np.zeros(m.ngeom + 1, dtype=np.uint8)
+        for name, ids in geom_ids.items():
+            self._seg_lut[np.array(ids["geom"]) + 1] = 2 if name == "cube" else 1
+        cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "frontview")
+        eye, target = np.array(LIFT_CAMERA_EYE), np.array(LIFT_CAMERA_TARGET)
+        z = (eye - target) / np.linalg.norm(eye - target)      # MuJoCo cameras look along their -z axis
+        x = np.cross([0.0, 0.0, 1.0], z)
+        x /= np.linalg.norm(x)
+        mujoco.mju_mat2Quat(m.cam_quat[cam], np.stack([x, np.cross(z, x), z], 1).flatten())
+        m.cam_pos[cam], m.cam_fovy[cam] = eye, LIFT_CAMERA_FOVY
+        mujoco.mj_forward(m, self._data)
+        self._scene_option = mujoco.MjvOption()
+        self._scene_option.geomgroup[0] = 0    # hide collision geoms (robosuite's cameras hide them too)
+        self._scene_option.sitegroup[:] = 0    # and the grip-site markers robosuite shows when no renderer is set
+        if visuals == "lowpoly":
+            gripper = set(geom_ids["PandaGripper0_right"]["geom"])
+            for name, ids in geom_ids.items():
+                for g in ids["geom"]:
+                    if name == "cube" or g in gripper:
+                        continue
+                    if m.geom_group[g] == 1:
+                        m.geom_group[g] = 3                            # hidden group: detailed visual mesh
+                    elif m.geom_group[g] == 0:
+                        m.geom_group[g], m.geom_rgba[g] = 2, (0.82, 0.82, 0.84, 1.0)  # shown: collision mesh
+        if visuals != "faithful":
+            m.vis.quality.offsamples = 0
+        self._renderer = mujoco.Renderer(m, size, size)
+        # Close before MuJoCo's own exit hook tears EGL down, which would print errors for open renderers.
+        atexit.register(lambda ref=weakref.ref(self): ref() is not None and ref().close())
+        if visuals != "faithful":
+            for flag in ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX"):
+                self._renderer.scene.flags[getattr(mujoco.mjtRndFlag, flag)] = 0
+        self._last = None
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        if seed is not None:  # reseed robosuite's generator in place: robot noise and cube placement use it
+            self._env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+        self._env.reset()
+        return self._observe()
+
+    def step(self, action):
+        a = _check_box_action(action, self.action_space.shape[0])
+        _, reward, done, _ = self._env.step(a)   # robosuite's done = horizon reached
+        obs, info = self._observe()
+        return obs, float(reward), False, bool(done), info
+
+    def _observe(self):
+        r, mj = self._renderer, self._mj
+        r.update_scene(self._data, camera="frontview", scene_option=self._scene_option)
+        obs = r.render()           # mujoco.Renderer already returns the image upright (row 0 = top)
+        info = {"is_success": bool(self._env._check_success())}
+        if self.segmentation:
+            r.enable_segmentation_rendering()
+            r.update_scene(self._data, camera="frontview", scene_option=self._scene_option)
+            seg = r.render()       # [H, W, 2] (object id, object type), -1 for empty pixels
+            r.disable_segmentation_rendering()
+            geom = np.where(seg[..., 1] == mj.mjtObj.mjOBJ_GEOM, seg[..., 0], -1)
+            info["segmentation"] = self._seg_lut[geom + 1]
+        self._last = obs
+        return obs, info
+
+    def render(self):
+        return self._last
+
+    def close(self):
+        if getattr(self, "_renderer", None) is not None:
+            self._renderer.close()
+            self._renderer = None
+            self._env.close()
+
+
+# ============================== Shapes2D Navigation5x5 (numpy) ==============================
+# Our implementation of the rules of ROCA's Navigation5x5 [ugadiarov-la-phystech-edu/shapes2d]: 5 shapes on
+# a 5x5 grid; the last one is the goal and never moves; action = 4 * object + direction; pushing an
+# object into the goal scores +1 and removes it; bumping a wall or another object costs -0.1; every
+# step costs -0.01; the episode ends when no movable object is left (or after 100 steps).
+GRID, NUM_SHAPES = 5, 5
+STEP_REWARD, BUMP_REWARD, GOAL_REWARD = -0.01, -0.1, 1.0
+DIRECTIONS = np.array([(1, 0), (0, -1), (-1, 0), (0, 1)])  # down, left, up, right as (row, col) moves
+SHAPE_COLORS = np.array([(228, 26, 28), (55, 126, 184), (77, 175, 74), (152, 78, 163), (255, 127, 0)],
+                        dtype=np.uint8)  # matplotlib Set1, as the reference
+SHAPE_NAMES = ("circle", "triangle", "square", "parallelogram", "cross")  # object i is SHAPE_NAMES[i]; cross = goal
+
+
+def _shape_mask(name: str, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Inside-test of a shape at cell coordinates v (down), u (right) in [0, 1], with a small margin."""
+    m = 0.08
+    v, u = (v - m) / (1 - 2 * m), (u - m) / (1 - 2 * m)    # shrink the shape into the cell
+    inside = (v >= 0) & (v <= 1) & (u >= 0) & (u <= 1)
+    if name == "circle":
+        return (v - 0.5) ** 2 + (u - 0.5) ** 2 <= 0.25
+    if name == "triangle":
+        return inside & (np.abs(u - 0.5) <= v / 2)
+    if name == "square":
+        return inside
+    if name == "parallelogram":
+        return inside & (u - v / 2 >= 0) & (u - v / 2 <= 0.5)
+    if name == "cross":
+        return inside & ((np.abs(u - 0.5) <= 1 / 6) | (np.abs(v - 0.5) <= 1 / 6))
+    raise ValueError(f"unknown shape {name!r}")
+
+
+class Shapes2DEnv(gym.Env):
+    """Push the 4 movable shapes into the goal shape (cross). Pure numpy, renders at any size."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, size: int = 64, max_steps: int = 100, render_mode: str | None = None):
+        self.size, self.max_steps, self.render_mode = size, max_steps, render_mode
+        self.observation_space = spaces.Box(0, 255, (size, size, 3), np.uint8)
+        self.action_space = spaces.Discrete(4 * (NUM_SHAPES - 1))
+        # Each pixel's cell and position inside the cell, fixed for the image size.
+        coord = (np.arange(size) + 0.5) * GRID / size                  # [H] pixel centres in cell units
+        self._cell = np.minimum(coord.astype(int), GRID - 1)          # [H]
+        frac = coord - self._cell
+        self._inside = np.stack([_shape_mask(n, frac[:, None], frac[None, :]) for n in SHAPE_NAMES])  # [5, H, W]
+        self._pos = np.zeros((NUM_SHAPES, 2), dtype=int)               # (row, col); -1 once removed
+        self._t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        cells = self.np_random.choice(GRID * GRID, NUM_SHAPES, replace=False)
+        self._pos = np.stack([cells // GRID, cells % GRID], 1)
+        self._t = 0
+        return self._observe()
+
+    def step(self, action):
+        a = np.asarray(action)
+        if a.shape != () or not np.issubdtype(a.dtype, np.integer) or not 0 <= int(a) < self.action_space.n:
+            raise ValueError(f"action {action!r} is not an integer in [0, {self.action_space.n}): use "
+                             f"4 * object + direction (object 0..3, direction 0 down, 1 left, 2 up, 3 right)")
+        reward = self._move(*divmod(int(a), 4))
+        self._t += 1
+        obs, info = self._observe()
+        terminated = info["is_success"]
+        return obs, reward, terminated, (not terminated) and self._t >= self.max_steps, info
+
+    def _move(self, obj: int, direction: int) -> float:
+        """Apply the game rules to one move of object `obj`; returns the reward."""
+        reward = STEP_REWARD
+        if self._pos[obj, 0] < 0:                                      # removed objects do nothing
+            return reward
+        new = self._pos[obj] + DIRECTIONS[direction]
+        hit = [i for i in range(NUM_SHAPES) if i != obj and (self._pos[i] == new).all()]
+        if not ((0 <= new) & (new < GRID)).all():
+            reward += BUMP_REWARD                                       # wall
+        elif hit and hit[0] == NUM_SHAPES - 1:
+            reward += GOAL_REWARD                                       # into the goal: scored and removed
+            self._pos[obj] = -1
+        elif hit:
+            reward += BUMP_REWARD                                       # another object
+        else:
+            self._pos[obj] = new
+        return reward
+
+    def _observe(self):
+        grid = np.zeros((GRID, GRID), dtype=int)                        # object id + 1 per cell, 0 empty
+        for i, (r, c) in enumerate(self._pos):
+            if r >= 0:
+                grid[r, c] = i + 1
+        ids = grid[self._cell[:, None], self._cell[None, :]]            # [H, W] object in each pixel's cell
+        shape = np.maximum(ids - 1, 0)
+        rows, cols = np.indices(ids.shape)
+        seg = np.where((ids > 0) & self._inside[shape, rows, cols], ids, 0).astype(np.uint8)  # [H, W]
+        obs = np.zeros((self.size, self.size, 3), dtype=np.uint8)
+        obs[seg > 0] = SHAPE_COLORS[seg[seg > 0] - 1]
+        self._last = obs
+        return obs, {"segmentation": seg, "is_success": bool((self._pos[:-1, 0] < 0).all())}
+
+    def render(self):
+        return self._last
+
+
+# ============================== Registry, collector, CLI ==============================
+ENVS = {"ObjectReaching": "ObjectReachingEnv", "BlockLifting": "BlockLiftingEnv", "Shapes2D": "Shapes2DEnv"}
+for _name, _cls in ENVS.items():
+    if f"minizero/{_name}-v0" not in gym.registry:
+        gym.register(id=f"minizero/{_name}-v0", entry_point=f"minizero.envs:{_cls}")
+
+
+def make_env(name: str, **kw) -> gym.Env:
+    """The one env factory: make_env("ObjectReaching", size=64) == gymnasium.make("minizero/ObjectReaching-v0")."""
+    if name not in ENVS:
+        raise ValueError(f"unknown environment {name!r}; valid names: {', '.join(ENVS)}")
+    return gym.make(f"minizero/{name}-v0", **kw)
+
+
+def collect_frames(name: str, num_frames: int, seed: int = 0, size: int = 64, progress: bool = True,
+                   **env_kw) -> dict:
+    """Roll a uniform random policy; frames uint8 [N, H, W, 3], masks uint8 [N, H, W], episode int32 [N]
+    (frames of one episode are consecutive, from its reset observation to its last one)."""
+    from tqdm import tqdm
+    env = make_env(name, size=size, **env_kw)
+    env.action_space.seed(seed)
+    out = {"frames": np.zeros((num_frames, size, size, 3), np.uint8),
+           "masks": np.zeros((num_frames, size, size), np.uint8), "episode": np.zeros(num_frames, np.int32)}
+    obs, info = env.reset(seed=seed)
+    episode, done = 0, False
+    for i in tqdm(range(num_frames), desc=f"collect {name}", disable=not progress):
+        out["frames"][i], out["masks"][i], out["episode"][i] = obs, info["segmentation"], episode
+        if done:
+            (obs, info), episode, done = env.reset(), episode + 1, False
+        else:
+            obs, _, terminated, truncated, info = env.step(env.action_space.sample())
+            done = terminated or truncated
+    env.close()
+    return out
+
+
+def mask_palette(masks: np.ndarray) -> np.ndarray:
+    """Colour image [.., 3] of integer masks: 0 black, ids 1.. in distinct colours."""
+    palette = np.array([(0, 0, 0), (255, 255, 255), (0, 114, 255), (0, 200, 80), (255, 220, 0), (230, 20, 20),
+                        (200, 0, 255), (0, 220, 220), (255, 128, 0)], dtype=np.uint8)
+    return palette[np.asarray(masks) % len(palette)]
+
+
+def _save_npz(path: str, arrays: dict):
+    """Write atomically: a temp file in the same folder, then rename."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".npz", dir=os.path.dirname(os.path.abspath(path)))
+    with os.fdopen(fd, "wb") as f:
+        np.savez_compressed(f, **arrays)
+    os.replace(tmp, path)
+
+
+def _cli(argv=None):
+    parser = argparse.ArgumentParser(description="minizero environments: collect random-policy frames or show one")
+    sub = parser.add_subparsers(dest="command", required=True)
+    collect = sub.add_parser("collect", help="random-policy frames + masks + episode ids into an npz")
+    show = sub.add_parser("show", help="PNG of one observation beside its segmentation mask")
+    for p in (collect, show):
+        p.add_argument("--env", required=True, choices=list(ENVS))
+        p.add_argument("--out", required=True)
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--size", type=int, default=64)
+    collect.add_argument("--frames", type=int, required=True)
+    show.add_argument("--steps", type=int, default=5, help="random steps before the snapshot")
+    args = parser.parse_args(argv)
+    if args.command == "collect":
+        data = collect_frames(args.env, args.frames, seed=args.seed, size=args.size)
+        _save_npz(args.out, data)
+        print(f"wrote {args.out}: {args.frames} frames, {int(data['episode'][-1]) + 1} episodes")
+    else:
+        from PIL import Image
+        env = make_env(args.env, size=args.size)
+        env.action_space.seed(args.seed)
+        obs, info = env.reset(seed=args.seed)
+        for _ in range(args.steps):
+            obs, _, terminated, truncated, info = env.step(env.action_space.sample())
+            if terminated or truncated:
+                obs, info = env.reset()
+        pair = np.concatenate([obs, mask_palette(info["segmentation"])], axis=1)    # [H, 2W, 3]
+        scale = max(1, 256 // args.size)
+        Image.fromarray(pair).resize((pair.shape[1] * scale, pair.shape[0] * scale), Image.NEAREST).save(args.out)
+        print(f"wrote {args.out}: object ids {sorted(set(np.unique(info['segmentation'])) - {0})}")
+        env.close()
+
+
+if __name__ == "__main__":
+    _cli()

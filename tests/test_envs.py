@@ -1,0 +1,306 @@
+"""Tests of minizero/envs.py: gymnasium API, seeding, task rules driven by scripted controllers, masks."""
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import minizero.envs as E
+from minizero.envs import make_env
+
+
+@pytest.fixture(scope="module")
+def lift():
+    """One BlockLifting env for all its tests: creating a robosuite env takes seconds."""
+    env = make_env("BlockLifting")
+    yield env
+    env.close()
+
+
+def _action_for(q):
+    """Normalised ObjectReaching action whose joint targets are q."""
+    return 2.0 * (q - E.JOINT_LOW) / (E.JOINT_HIGH - E.JOINT_LOW) - 1.0
+
+
+def _reach(env, cube: int, max_steps: int = 40):
+    """Scripted controller: IK to a point above cube `cube`, then straight down onto its centre.
+    Returns the (reward, terminated, truncated, info) of the step that ended the episode, or None."""
+    centre, q = env.unwrapped._cube_pos[cube], None
+    for point in (centre + [0.0, 0.0, 0.09], centre):
+        q = E.finger_ik(point, q0=q)                 # descend on the hover pose's elbow branch
+        action = _action_for(q)
+        for _ in range(max_steps):
+            _, reward, terminated, truncated, info = env.step(action)
+            if terminated or truncated:
+                return reward, terminated, truncated, info
+    return None
+
+
+# ---------------------------------------------------------------- API, names, actions
+@pytest.mark.parametrize("name", ["ObjectReaching", "Shapes2D"])
+def test_check_env_passes(name):
+    env = make_env(name)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_check_env_passes_block_lifting(lift):
+    check_env(lift.unwrapped, skip_render_check=True)
+
+
+def test_unknown_name_lists_valid_ones():
+    with pytest.raises(ValueError, match="ObjectReaching, BlockLifting, Shapes2D"):
+        make_env("ObjectReacher")
+
+
+@pytest.mark.parametrize("name", ["ObjectReaching", "Shapes2D"])
+def test_observation_and_info_contract(name):
+    env = make_env(name, size=48)
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (48, 48, 3) and obs.dtype == np.uint8
+    assert info["segmentation"].shape == (48, 48) and np.issubdtype(info["segmentation"].dtype, np.integer)
+    assert info["is_success"] is False
+    obs, *_, info = env.step(env.action_space.sample())
+    assert obs.shape == (48, 48, 3) and "segmentation" in info and "is_success" in info
+    env.close()
+
+
+def test_bad_continuous_actions_raise():
+    env = make_env("ObjectReaching")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(4))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.array([0.0, np.nan, 0.0]))
+    env.close()
+
+
+def test_bad_discrete_actions_raise():
+    env = make_env("Shapes2D")
+    env.reset(seed=0)
+    for bad in (16, -1, np.array([1, 2]), float("nan"), 2.5):
+        with pytest.raises(ValueError, match="integer in"):
+            env.unwrapped.step(bad)
+    env.close()
+
+
+def test_bad_block_lifting_actions_raise(lift):
+    lift.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        lift.step(np.zeros(3))
+    with pytest.raises(ValueError, match="NaN"):
+        lift.step(np.array([0.0, 0.0, np.nan, 0.0]))
+
+
+# ---------------------------------------------------------------- seeding
+@pytest.mark.parametrize("name", ["ObjectReaching", "Shapes2D"])
+def test_seed_reproduces_first_observation_and_layout(name):
+    a, b = make_env(name), make_env(name)
+    obs_a, info_a = a.reset(seed=7)
+    obs_b, info_b = b.reset(seed=7)
+    np.testing.assert_array_equal(obs_a, obs_b)
+    np.testing.assert_array_equal(info_a["segmentation"], info_b["segmentation"])
+    obs_c, _ = b.reset(seed=8)
+    assert not np.array_equal(obs_a, obs_c)
+    if name == "ObjectReaching":
+        a.reset(seed=7)
+        b.reset(seed=7)
+        np.testing.assert_array_equal(a.unwrapped._cube_pos, b.unwrapped._cube_pos)
+        assert a.unwrapped._target == b.unwrapped._target
+    a.close()
+    b.close()
+
+
+def test_seed_reproduces_block_lifting(lift):
+    first, _ = lift.reset(seed=3)
+    cube = lift.unwrapped._env.sim.data.body_xpos[lift.unwrapped._env.cube_body_id].copy()
+    again, _ = lift.reset(seed=3)
+    np.testing.assert_array_equal(first, again)
+    np.testing.assert_allclose(lift.unwrapped._env.sim.data.body_xpos[lift.unwrapped._env.cube_body_id], cube)
+    other, _ = lift.reset(seed=4)
+    assert not np.array_equal(first, other)
+
+
+# ---------------------------------------------------------------- ObjectReaching task
+def test_forward_kinematics_matches_simulator():
+    env = make_env("ObjectReaching")
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(env.action_space.sample())
+        u = env.unwrapped
+        np.testing.assert_allclose(E.fingertip_position(u.joint_positions()), u.tip_position(), atol=1e-6)
+    env.close()
+
+
+def test_every_sampled_cube_position_is_reachable():
+    rng = np.random.default_rng(0)
+    cubes = np.concatenate([E.sample_cube_positions(rng) for _ in range(40)])        # [160, 3]
+    # and the far edge of the sampling region, where reaching is hardest
+    angles = np.linspace(*E.CUBE_ANGLES, 12)
+    edge = np.stack([E.CUBE_MAX_RADIUS * np.cos(angles), E.CUBE_MAX_RADIUS * np.sin(angles),
+                     np.full(12, E.CUBE_SIZE / 2)], 1)
+    for c in np.concatenate([cubes, edge]):
+        q = E.finger_ik(c)
+        assert np.all(q >= E.JOINT_LOW) and np.all(q <= E.JOINT_HIGH)
+        assert np.abs(E.fingertip_position(q) - c).mean() < E.REACH_THRESHOLD / 4, c
+
+
+def test_cubes_do_not_overlap():
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        p = E.sample_cube_positions(rng)
+        gaps = np.abs(p[:, None, :2] - p[None, :, :2]).max(-1) + np.eye(4)           # [4, 4] Chebyshev distance
+        assert gaps.min() >= E.CUBE_GAP
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_touching_target_gives_reward_one_and_ends(seed):
+    env = make_env("ObjectReaching")
+    env.reset(seed=seed)
+    out = _reach(env, env.unwrapped._target)
+    assert out is not None, "scripted controller never ended the episode"
+    reward, terminated, truncated, info = out
+    assert (reward, terminated, truncated, info["is_success"]) == (1.0, True, False, True)
+    tip, centre = env.unwrapped.tip_position(), env.unwrapped._cube_pos[env.unwrapped._target]
+    assert np.abs(tip - centre).mean() < E.REACH_THRESHOLD
+    env.close()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_touching_distractor_first_ends_with_zero(seed):
+    env = make_env("ObjectReaching")
+    env.reset(seed=seed)
+    distractor = (env.unwrapped._target + 1) % 4
+    reward, terminated, truncated, info = _reach(env, distractor)
+    assert (reward, terminated, truncated, info["is_success"]) == (0.0, True, False, False)
+    env.close()
+
+
+def test_object_reaching_truncates_at_125_steps():
+    env = make_env("ObjectReaching")
+    env.reset(seed=0)
+    hold = _action_for(E.JOINTS_RAISED)             # stay in the raised start pose, touching nothing
+    for t in range(1, 126):
+        _, reward, terminated, truncated, _ = env.step(hold)
+        assert not terminated and reward == 0.0
+        assert truncated == (t == 125)
+    env.close()
+
+
+def test_object_reaching_masks_cover_each_object():
+    env = make_env("ObjectReaching", size=64)
+    for seed in range(4):
+        obs, info = env.reset(seed=seed)
+        seg = info["segmentation"]
+        assert set(np.unique(seg)) == {0, 1, 2, 3, 4, 5}                 # floor, finger, 4 cubes
+        for i in range(4):
+            pixels = obs[seg == 2 + i].astype(float)                       # [n, 3] colours under cube i's mask
+            assert len(pixels) >= 16, "cube too small to see"
+            blue = pixels[:, 2] > pixels[:, :2].max(1) + 40
+            assert blue.mean() > 0.9 if i == env.unwrapped._target else blue.mean() < 0.1
+        floor = obs[seg == 0].astype(float)
+        assert np.abs(floor - floor.mean(0)).max() < 40                      # nothing coloured left unmasked
+    env.close()
+
+
+# ---------------------------------------------------------------- Shapes2D rules
+def _place(env, positions):
+    env.unwrapped._pos = np.array(positions)
+
+
+def test_shapes2d_rules():
+    env = make_env("Shapes2D")
+    env.reset(seed=0)
+    _place(env, [(2, 1), (0, 0), (4, 4), (3, 3), (2, 2)])                   # object 4 is the goal
+    _, reward, terminated, _, info = env.step(0 * 4 + 3)                     # object 0 right, into the goal
+    assert reward == pytest.approx(0.99) and not terminated
+    assert 1 not in info["segmentation"] and 5 in info["segmentation"]
+    _, reward, *_ = env.step(0 * 4 + 3)                                      # removed object: step cost only
+    assert reward == pytest.approx(-0.01)
+    _, reward, *_ = env.step(1 * 4 + 2)                                      # object 1 up, into the wall
+    assert reward == pytest.approx(-0.11) and (env.unwrapped._pos[1] == (0, 0)).all()
+    _place(env, [(-1, -1), (0, 0), (0, 1), (3, 3), (2, 2)])
+    _, reward, *_ = env.step(1 * 4 + 3)                                      # object 1 right, into object 2
+    assert reward == pytest.approx(-0.11) and (env.unwrapped._pos[1] == (0, 0)).all()
+    _, reward, *_ = env.step(1 * 4 + 0)                                      # object 1 down, free cell
+    assert reward == pytest.approx(-0.01) and (env.unwrapped._pos[1] == (1, 0)).all()
+    _place(env, [(-1, -1), (-1, -1), (-1, -1), (2, 3), (2, 2)])
+    _, reward, terminated, truncated, info = env.step(3 * 4 + 1)             # last object left, into the goal
+    assert reward == pytest.approx(0.99) and terminated and not truncated and info["is_success"]
+    env.close()
+
+
+def test_shapes2d_truncates_at_100_steps():
+    env = make_env("Shapes2D")
+    env.reset(seed=0)
+    _place(env, [(0, 0), (4, 4), (4, 0), (0, 4), (2, 2)])
+    for t in range(1, 101):
+        *_, terminated, truncated, _ = env.step(0 * 4 + 2)                   # object 0 bumps the top wall
+        assert not terminated and truncated == (t == 100)
+    env.close()
+
+
+def test_shapes2d_masks_are_exactly_the_drawn_objects():
+    env = make_env("Shapes2D")
+    obs, info = env.reset(seed=3)
+    seg = info["segmentation"]
+    assert set(np.unique(seg)) == {0, 1, 2, 3, 4, 5}
+    np.testing.assert_array_equal(seg > 0, obs.any(-1))
+    for i in range(1, 6):
+        np.testing.assert_array_equal(obs[seg == i], np.broadcast_to(E.SHAPE_COLORS[i - 1], obs[seg == i].shape))
+    env.close()
+
+
+# ---------------------------------------------------------------- BlockLifting
+def test_block_lifting_masks_and_scripted_lift(lift):
+    u = lift.unwrapped
+    obs, info = lift.reset(seed=0)
+    seg = info["segmentation"]
+    assert set(np.unique(seg)) == {0, 1, 2}                                   # background, robot, cube
+    cube = obs[seg == 2].astype(float)
+    assert len(cube) >= 16 and (cube[:, 0] > cube[:, 1:].max(1)).mean() > 0.9  # the red cube
+    assert not info["is_success"]
+    sim = u._env.sim
+    grip = sim.model.site_name2id("gripper0_right_grip_site")
+    centre = sim.data.body_xpos[u._env.cube_body_id].copy()
+    reward = 0.0
+    for target, gripper, steps in [(centre + [0, 0, 0.06], -1, 30), (centre, -1, 20), (centre, 1, 8),
+                                   (centre + [0, 0, 0.15], 1, 25)]:                # above, down, close, lift
+        for _ in range(steps):
+            delta = target - sim.data.site_xpos[grip]
+            _, reward, terminated, truncated, info = lift.step(np.r_[np.clip(delta * 20, -1, 1), gripper])
+            assert not terminated and not truncated
+            if gripper == -1 and np.abs(delta).max() < 0.005:
+                break
+    assert info["is_success"] and reward > 0.9
+
+
+def test_block_lifting_truncates_at_horizon(lift):
+    lift.reset(seed=1)
+    for t in range(1, 126):
+        *_, terminated, truncated, _ = lift.step(np.zeros(4))
+        assert not terminated and truncated == (t == 125)
+
+
+# ---------------------------------------------------------------- collector
+def test_collect_frames_layout():
+    data = E.collect_frames("Shapes2D", 250, seed=0, progress=False)
+    assert data["frames"].shape == (250, 64, 64, 3) and data["frames"].dtype == np.uint8
+    assert data["masks"].shape == (250, 64, 64) and data["masks"].dtype == np.uint8
+    ep = data["episode"]
+    assert ep.dtype == np.int32 and ep[0] == 0 and set(np.diff(ep)) <= {0, 1} and ep[-1] >= 1
+    lengths = np.bincount(ep)[:-1]                          # complete episodes: reset frame + <= 100 steps
+    assert (lengths <= 101).all() and (lengths >= 2).all()
+    np.testing.assert_array_equal(data["masks"] > 0, data["frames"].any(-1))
+
+
+def test_collect_cli_writes_npz(tmp_path):
+    out = tmp_path / "frames.npz"
+    subprocess.run([sys.executable, "minizero/envs.py", "collect", "--env", "ObjectReaching", "--frames", "30",
+                    "--out", str(out), "--size", "32"], check=True, capture_output=True,
+                   cwd=Path(__file__).resolve().parents[1])
+    data = np.load(out)
+    assert data["frames"].shape == (30, 32, 32, 3) and data["masks"].shape == (30, 32, 32)
+    assert data["episode"].shape == (30,) and data["masks"].max() == 5
