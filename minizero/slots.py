@@ -204,10 +204,10 @@ class SLATE(nn.Module):
         """Training pass: loss = dVAE MSE (summed per image) + token cross-entropy (summed per image)."""
         B = image.shape[0]
         logits = F.log_softmax(self.dvae.encoder(image), dim=1)                 # [B, V, h, w]
-        z_soft = F.gumbel_softmax(logits, tau=tau, hard=False, dim=1)
-        recon = self.dvae.decoder(z_soft)                                       # [B, 3, H, W]
+        noisy = logits - torch.empty_like(logits).exponential_().log()         # + Gumbel(0, 1) noise, shared below
+        recon = self.dvae.decoder((noisy / tau).softmax(1))                     # relaxed sample -> [B, 3, H, W]
         mse = ((image - recon) ** 2).sum() / B
-        z_hard = F.gumbel_softmax(logits, tau=tau, hard=True, dim=1).detach().flatten(2).transpose(1, 2)  # [B, N, V]
+        z_hard = F.one_hot(noisy.argmax(1).flatten(1), self.cfg.vocab_size).float()  # hard sample, no grad [B, N, V]
         slots, attn = self.encode(image, z_hard=z_hard)
         emb = self.dictionary(z_hard)                                           # [B, N, d]
         tgt = torch.cat([self.bos.expand(B, -1, -1), emb[:, :-1]], 1) + self.pos  # teacher forcing, shifted by one
@@ -234,8 +234,8 @@ class DinosaurConfig:
     """Slot Attention MLP hidden size (paper 512)"""
     iters: int = 3
     """Slot Attention iterations"""
-    decoder_dim: int = 256
-    """decoder MLP hidden size (paper 1024)"""
+    decoder_dim: int = 128
+    """decoder MLP hidden size (paper 1024; it runs K x N times per image, the CPU cost)"""
     decoder_layers: int = 3
     """decoder MLP layers (paper 4)"""
     backbone: str = "patch_ae"
@@ -251,10 +251,9 @@ class PatchAutoencoder(nn.Module):
 
     def __init__(self, feature_dim: int = 64):
         super().__init__()
-        self.encoder = nn.Sequential(conv_block(3, 64, 5, 1, 2), conv_block(64, 64, 4, 4), conv_block(64, 64, 3, 1, 1),
-                                     nn.Conv2d(64, feature_dim, 1))
-        self.decoder = nn.Sequential(conv_block(feature_dim, 64 * 16, 1), nn.PixelShuffle(4),
-                                     conv_block(64, 64, 3, 1, 1), nn.Conv2d(64, 3, 1))
+        self.encoder = nn.Sequential(conv_block(3, 64, 4, 4), conv_block(64, 64, 3, 1, 1), conv_block(64, 64, 3, 1, 1),
+                                     nn.Conv2d(64, feature_dim, 1))                  # [B, F, H/4, W/4]
+        self.decoder = nn.Sequential(conv_block(feature_dim, 64, 3, 1, 1), nn.Conv2d(64, 3 * 16, 1), nn.PixelShuffle(4))
 
     def forward(self, image):                                                  # [B, 3, H, W] -> [B, N, F]
         return self.encoder(image).flatten(2).transpose(1, 2)
@@ -504,6 +503,10 @@ class PretrainArgs:
     """steps between held-out FG-ARI evaluations and checkpoints"""
     device: str = "auto"
     """'auto' picks CUDA when present"""
+    threads: int = 0
+    """torch CPU threads; 0 = torch default (1 is faster on a CPU shared with other jobs)"""
+    resume: str = ""
+    """checkpoint to continue from (weights and step count; Adam restarts); the CSV log is appended to"""
 
 
 def load_frames(env: str, frames: int, seed: int, path: str = "") -> dict:
@@ -556,20 +559,28 @@ def lr_of(opt, name: str) -> float:
 def pretrain(args: PretrainArgs) -> str:
     from tqdm import tqdm
     torch.manual_seed(args.seed)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     device = pick_device(args.device)
     data = load_frames(args.env, args.frames, args.seed, args.frames_path)
     episodes = data["episode"]
     val = episodes >= np.quantile(episodes, 0.95)                              # last 5% of episodes held out
     train_frames = torch.as_tensor(data["frames"][~val])
     val_frames, val_masks = data["frames"][val][:512], data["masks"][val][:512]
-    model = build_model(args, int(train_frames.shape[1])).to(device)
+    first, offset = 1, 0.0
+    if args.resume:                                                            # continue a run: weights + step count
+        model, old_meta = load_checkpoint(args.resume, expect=args.model, device=args.device)
+        first, offset = old_meta.get("steps", 0) + 1, old_meta.get("seconds", 0)
+        model.backbone.requires_grad_(False) if isinstance(model, DINOSAUR) else None
+    else:
+        model = build_model(args, int(train_frames.shape[1])).to(device)
     out = args.out or os.path.join("data", "slots", f"{args.env}_{args.model}.pt")
     log_path = out.removesuffix(".pt") + ".csv"
     start = time.time()
     gen = torch.Generator().manual_seed(args.seed)
     batch = lambda: to_image(train_frames[torch.randint(len(train_frames), (args.batch_size,), generator=gen)]).to(device)
 
-    if isinstance(model, DINOSAUR) and model.cfg.backbone == "patch_ae":     # stage 1: the stand-in backbone
+    if isinstance(model, DINOSAUR) and model.cfg.backbone == "patch_ae" and not args.resume:     # stage 1: the stand-in backbone
         ae = model.backbone.requires_grad_(True).train()
         opt = torch.optim.Adam(ae.parameters(), lr=1e-3)
         for _ in tqdm(range(args.ae_steps), desc="patch autoencoder (not DINO)"):
@@ -587,10 +598,11 @@ def pretrain(args: PretrainArgs) -> str:
     opt = torch.optim.Adam([{"params": v, "lr": base[k], "name": k} for k, v in groups.items() if v])
     meta = {"env": args.env, "args": asdict(args), "dataset_frames": int(len(train_frames)), "steps": 0}
     fields = ["step", "seconds", "loss", "mse", "ce", "tau", "lr_encoder", "val_fg_ari", "val_mbo"]
-    with open(log_path, "w", newline="") as f:
-        csv.writer(f).writerow(fields)
+    if not (args.resume and os.path.isfile(log_path)):
+        with open(log_path, "w", newline="") as f:
+            csv.writer(f).writerow(fields)
     model.train()
-    bar = tqdm(range(1, args.steps + 1), desc=f"{args.model} {args.env}")
+    bar = tqdm(range(first, args.steps + 1), desc=f"{args.model} {args.env}")
     for step in bar:
         tau = cosine(step, args.tau_steps, 1.0, 0.1)
         decay = 0.5 ** (step / args.half_life)
@@ -605,13 +617,13 @@ def pretrain(args: PretrainArgs) -> str:
         elapsed = time.time() - start
         done = step == args.steps or (args.minutes > 0 and elapsed > 60 * args.minutes)
         if step % 50 == 0 or done or step % args.eval_every == 0:
-            row = {"step": step, "seconds": round(elapsed, 1), "loss": out_["loss"].item(), "mse": out_["mse"].item(),
+            row = {"step": step, "seconds": round(offset + elapsed, 1), "loss": out_["loss"].item(), "mse": out_["mse"].item(),
                    "ce": float(out_.get("ce", torch.zeros(())).item()), "tau": round(tau, 4), "lr_encoder": lr_of(opt, "encoder"),
                    "val_fg_ari": "", "val_mbo": ""}
             if step % args.eval_every == 0 or done:
                 metrics = discovery_metrics(model, val_frames, val_masks)
                 row["val_fg_ari"], row["val_mbo"] = round(metrics["fg_ari"], 4), round(metrics["mbo"], 4)
-                meta.update(steps=step, seconds=round(elapsed), **{f"val_{k}": v for k, v in metrics.items()})
+                meta.update(steps=step, seconds=round(offset + elapsed), **{f"val_{k}": v for k, v in metrics.items()})
                 save_checkpoint(out, model, meta)
                 bar.set_postfix(loss=f"{row['loss']:.1f}", fg_ari=row["val_fg_ari"])
             with open(log_path, "a", newline="") as f:

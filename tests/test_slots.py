@@ -204,3 +204,15 @@ def test_pretrain_and_evaluate_entry_points(tmp_path):
     pretrain(PretrainArgs(env="Synthetic", model="dinosaur", num_slots=4, slot_dim=16, steps=2, ae_steps=2,
                           batch_size=4, eval_every=2, frames_path=str(frames), out=str(tmp_path / "d.pt"), device="cpu"))
     assert load_checkpoint(str(tmp_path / "d.pt"), expect="dinosaur")[1]["steps"] == 2
+
+
+def test_pretrain_resume_continues_steps(tmp_path):
+    frames = tmp_path / "frames.npz"
+    np.savez(frames, **squares(24, size=32))
+    out = str(tmp_path / "r.pt")
+    kw = dict(env="Synthetic", num_slots=4, vocab_size=16, slot_dim=16, batch_size=4, eval_every=2,
+              frames_path=str(frames), out=out, device="cpu")
+    pretrain(PretrainArgs(steps=2, **kw))
+    pretrain(PretrainArgs(steps=4, resume=out, **kw))
+    assert load_checkpoint(out)[1]["steps"] == 4
+    assert [r.split(",")[0] for r in open(out.removesuffix(".pt") + ".csv").read().splitlines()] == ["step", "2", "4"]
