@@ -10,7 +10,8 @@ import time
 import numpy as np
 import torch
 
-from minizero.slots import SLATE, SlateConfig, SlotsExtractor, load_checkpoint, pick_device, to_image
+from minizero.common import pick_device
+from minizero.slots import SLATE, SlateConfig, SlotsExtractor, load_checkpoint, to_image
 
 
 def rate(fn, items: int, seconds: float = 3.0) -> float:

@@ -22,7 +22,7 @@ import csv
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Literal
 
 import numpy as np
@@ -30,13 +30,11 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from minizero.common import atomic_torch_save, pick_device
+
 CHECKPOINT_FORMAT = "minizero.slots/1"
 # K = objects + background; the robot counts as an object (CONVENTIONS: envs.py segmentation).
 DEFAULT_SLOTS = {"ObjectReaching": 6, "Shapes2D": 6, "BlockLifting": 4}
-
-
-def pick_device(device: str = "auto") -> torch.device:
-    return torch.device("cuda" if torch.cuda.is_available() else "cpu") if device == "auto" else torch.device(device)
 
 
 def to_image(obs) -> torch.Tensor:
@@ -330,14 +328,11 @@ MODELS = {"slate": (SLATE, SlateConfig), "dinosaur": (DINOSAUR, DinosaurConfig)}
 
 
 def save_checkpoint(path: str, model: nn.Module, meta: dict | None = None) -> None:
-    """Atomic write: temp file in the same folder, then os.replace."""
+    """Atomic write (minizero.common): a killed run never leaves half a checkpoint."""
     name = "slate" if isinstance(model, SLATE) else "dinosaur"
     blob = {"format": CHECKPOINT_FORMAT, "model": name, "config": asdict(model.cfg),
             "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, "meta": meta or {}}
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp{os.getpid()}"
-    torch.save(blob, tmp)
-    os.replace(tmp, path)
+    atomic_torch_save(blob, path)
 
 
 def load_checkpoint(path: str, expect: str | None = None, device: str = "cpu") -> tuple[nn.Module, dict]:
