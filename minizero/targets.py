@@ -14,9 +14,10 @@ The n-step TD target (l = 5) bootstraps from the *lagged target network*, and st
 after a true termination nothing is bootstrapped (the value of an absorbing state is 0); after a
 time-limit truncation the last observation is still bootstrapped.
 
-Everything here is a pure function on batched tensors; `train.py` gathers the buffer rows and calls
-them. The buffer lays out each episode as rows o_0 .. o_T, where row T holds the final observation
-(no action, no reward) and `episode_end[t] = T` for every row of that episode.
+The target rules are pure functions on batched tensors. At the end of the file, `Replay` is the buffer
+they read: it lays out each episode as rows o_0 .. o_T, where row T holds the final observation
+(no action, no reward) and `episode_end[t] = T` for every row of that episode; train.py samples it
+with priorities and gathers the rows.
 
 Run the tests:  python -m pytest tests/test_targets.py -q
 """
@@ -109,3 +110,62 @@ def priority_weights(priorities: torch.Tensor, indices: torch.Tensor, alpha: flo
     w = (len(priorities) * prob[indices]) ** (-beta)
     w = w / w.max()
     return w.clamp(*clip)
+
+
+# ----------------------------------------------------------------------------------------------
+# Replay buffer (plumbing). Each finished episode is appended as rows o_0 .. o_T: row t holds the
+# observation (slots for ObjectZero, the image for EZ-V2), the action taken, the reward received,
+# the search's policy target and root value; row T holds only the final observation. The encoder
+# is frozen, so slots are stored once and reanalysis never re-encodes (SPEC §7).
+# ----------------------------------------------------------------------------------------------
+class Replay:
+    def __init__(self, obs_shape, obs_dtype, action_shape, action_dtype, num_targets, cand_shape):
+        self.size = 0
+        self.specs = {  # name: (shape per row, dtype)
+            "obs": (obs_shape, obs_dtype),
+            "action": (action_shape, action_dtype),
+            "reward": ((), torch.float32),
+            "policy": ((num_targets,), torch.float32),  # improved policy over root actions/candidates
+            "candidates": (cand_shape, torch.float32),  # continuous: the root candidates [M, act_dim]
+            "root_value": ((), torch.float32),
+            "episode_end": ((), torch.long),  # row of the episode's final observation
+            "terminated": ((), torch.bool),  # the episode ended by termination, not the time limit
+            "priority": ((), torch.float32),
+        }
+        self.data = {k: torch.zeros((1024, *s), dtype=d) for k, (s, d) in self.specs.items()}
+
+    def add_episode(self, ep: dict, terminated: bool):
+        """ep: lists per field for T transitions plus the final observation (len(ep['obs']) = T + 1)."""
+        T = len(ep["action"])
+        n = T + 1
+        while self.size + n > len(self.data["obs"]):
+            self.data = {k: torch.cat([v, torch.zeros_like(v)]) for k, v in self.data.items()}
+        s, rows = self.size, slice(self.size, self.size + n)
+        self.data["obs"][rows] = torch.stack(ep["obs"])
+        for k in ("action", "reward", "policy", "candidates", "root_value"):
+            self.data[k][s:s + T] = torch.stack([torch.as_tensor(x) for x in ep[k]]).to(self.data[k].dtype)
+        self.data["episode_end"][rows] = s + T
+        self.data["terminated"][rows] = terminated
+        top = self.data["priority"][:s].max().item() if s else 1.0
+        self.data["priority"][s:s + T] = top  # new data is sampled at the highest priority
+        self.data["priority"][s + T] = 0.0  # a final row starts no unroll
+        self.size += n
+
+    def sample(self, batch_size: int, alpha: float, beta: float, gen: torch.Generator):
+        pr = self.data["priority"][:self.size]
+        idx = torch.multinomial(pr.clamp_min(0) ** alpha, batch_size, replacement=True, generator=gen)
+        w = priority_weights(pr.clamp_min(1e-6), idx, alpha, beta)
+        return idx, w
+
+    def update_priorities(self, idx, prio):
+        self.data["priority"][idx] = prio.detach().float().clamp_min(1e-4)
+
+    def state_dict(self):
+        return {"size": self.size, **{k: v[:self.size].clone() for k, v in self.data.items()}}
+
+    def load_state_dict(self, sd):
+        self.size = int(sd["size"])
+        for k, v in self.data.items():
+            cap = max(1024, self.size)
+            self.data[k] = torch.zeros((cap, *v.shape[1:]), dtype=v.dtype)
+            self.data[k][:self.size] = sd[k]

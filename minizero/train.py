@@ -161,65 +161,6 @@ def validate(cfg: Config) -> Config:
 
 
 # ----------------------------------------------------------------------------------------------
-# Replay buffer (plumbing). Each finished episode is appended as rows o_0 .. o_T: row t holds the
-# observation (slots for ObjectZero, the image for EZ-V2), the action taken, the reward received,
-# the search's policy target and root value; row T holds only the final observation. The encoder
-# is frozen, so slots are stored once and reanalysis never re-encodes (SPEC §7).
-# ----------------------------------------------------------------------------------------------
-class Replay:
-    def __init__(self, obs_shape, obs_dtype, action_shape, action_dtype, num_targets, cand_shape):
-        self.size = 0
-        self.specs = {  # name: (shape per row, dtype)
-            "obs": (obs_shape, obs_dtype),
-            "action": (action_shape, action_dtype),
-            "reward": ((), torch.float32),
-            "policy": ((num_targets,), torch.float32),  # improved policy over root actions/candidates
-            "candidates": (cand_shape, torch.float32),  # continuous: the root candidates [M, act_dim]
-            "root_value": ((), torch.float32),
-            "episode_end": ((), torch.long),  # row of the episode's final observation
-            "terminated": ((), torch.bool),  # the episode ended by termination, not the time limit
-            "priority": ((), torch.float32),
-        }
-        self.data = {k: torch.zeros((1024, *s), dtype=d) for k, (s, d) in self.specs.items()}
-
-    def add_episode(self, ep: dict, terminated: bool):
-        """ep: lists per field for T transitions plus the final observation (len(ep['obs']) = T + 1)."""
-        T = len(ep["action"])
-        n = T + 1
-        while self.size + n > len(self.data["obs"]):
-            self.data = {k: torch.cat([v, torch.zeros_like(v)]) for k, v in self.data.items()}
-        s, rows = self.size, slice(self.size, self.size + n)
-        self.data["obs"][rows] = torch.stack(ep["obs"])
-        for k in ("action", "reward", "policy", "candidates", "root_value"):
-            self.data[k][s:s + T] = torch.stack([torch.as_tensor(x) for x in ep[k]]).to(self.data[k].dtype)
-        self.data["episode_end"][rows] = s + T
-        self.data["terminated"][rows] = terminated
-        top = self.data["priority"][:s].max().item() if s else 1.0
-        self.data["priority"][s:s + T] = top  # new data is sampled at the highest priority
-        self.data["priority"][s + T] = 0.0  # a final row starts no unroll
-        self.size += n
-
-    def sample(self, batch_size: int, alpha: float, beta: float, gen: torch.Generator):
-        pr = self.data["priority"][:self.size]
-        idx = torch.multinomial(pr.clamp_min(0) ** alpha, batch_size, replacement=True, generator=gen)
-        w = targets.priority_weights(pr.clamp_min(1e-6), idx, alpha, beta)
-        return idx, w
-
-    def update_priorities(self, idx, prio):
-        self.data["priority"][idx] = prio.detach().float().clamp_min(1e-4)
-
-    def state_dict(self):
-        return {"size": self.size, **{k: v[:self.size].clone() for k, v in self.data.items()}}
-
-    def load_state_dict(self, sd):
-        self.size = int(sd["size"])
-        for k, v in self.data.items():
-            cap = max(1024, self.size)
-            self.data[k] = torch.zeros((cap, *v.shape[1:]), dtype=v.dtype)
-            self.data[k][:self.size] = sd[k]
-
-
-# ----------------------------------------------------------------------------------------------
 # The agent's parts: what the replay stores (frozen slots or images), the networks, the search.
 # ----------------------------------------------------------------------------------------------
 class Observer:
@@ -287,7 +228,7 @@ def scale_grad(x: torch.Tensor, scale: float) -> torch.Tensor:
     return x * scale + x.detach() * (1 - scale)
 
 
-def make_targets(replay: Replay, idx, target_net, cfg: Config, update: int, gen, device):
+def make_targets(replay: targets.Replay, idx, target_net, cfg: Config, update: int, gen, device):
     """Value, policy and reward targets for the unroll of every sampled row (eq. 3)."""
     D, U = replay.data, cfg.num_unroll
     end = D["episode_end"][idx]
@@ -319,7 +260,7 @@ def make_targets(replay: Replay, idx, target_net, cfg: Config, update: int, gen,
                 candidates=cands, reanalysed=len(stale))
 
 
-def unroll_loss(net, replay: Replay, idx, weights, tg: dict, cfg: Config, device):
+def unroll_loss(net, replay: targets.Replay, idx, weights, tg: dict, cfg: Config, device):
     """Eq. 1 summed over k = 0..U; returns the weighted total, the per-term means and new priorities."""
     D, U, c = replay.data, cfg.num_unroll, net.config
     rows = tg["rows"]
@@ -403,7 +344,7 @@ class SelfPlay:
     def _new_episode():
         return {k: [] for k in ("obs", "action", "reward", "policy", "candidates", "root_value")}
 
-    def step(self, net, replay: Replay, gen, timers) -> tuple[int, list]:
+    def step(self, net, replay: targets.Replay, gen, timers) -> tuple[int, list]:
         """One batched move in every env; finished episodes go to the replay. Returns (env steps, results)."""
         t0 = time.perf_counter()
         x = self.observer(self.obs)
@@ -522,7 +463,7 @@ def train(cfg: Config) -> dict:
     c = net.config
     act_shape, act_dtype = ((c.action_dim,), torch.float32) if c.continuous else ((), torch.long)
     M = cfg.num_candidates if c.continuous else c.num_actions
-    replay = Replay(obs_shape, torch.uint8 if cfg.agent == "ez-v2" else torch.float32, act_shape, act_dtype, M,
+    replay = targets.Replay(obs_shape, torch.uint8 if cfg.agent == "ez-v2" else torch.float32, act_shape, act_dtype, M,
                     (M, c.action_dim) if c.continuous else (0,))
     target_net = gnn.make_net(c).to(device)
     opt = make_optimizer(net, cfg)
@@ -572,6 +513,9 @@ def train(cfg: Config) -> dict:
         for k in acc:
             acc[k] = 0.0
         write_csv(csv_path, rows)
+        if bar.disable:  # no terminal: one line per evaluation instead of a progress bar
+            print(f"env_steps {counters['env_steps']} updates {counters['updates']} success {success:.3f} "
+                  f"return {ret:.3f} wall {rows[-1]['wall_time']}s", flush=True)
 
     try:
         while counters["env_steps"] < cfg.env_steps:

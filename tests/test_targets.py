@@ -77,3 +77,35 @@ def test_priority_weights_favour_rare_samples_and_clip():
     assert w[0] == 1.0 and w[1] == 0.1  # the often-sampled item is down-weighted, clipped at 0.1
     w = priority_weights(torch.ones(4), torch.tensor([0, 1]), alpha=0.6, beta=0.4)
     assert torch.allclose(w, torch.ones(2))
+
+
+def _replay_with_episodes(lengths, terminated):
+    from minizero.targets import Replay
+    rb = Replay((2,), torch.float32, (), torch.long, 3, (0,))
+    for T, term in zip(lengths, terminated):
+        ep = {"obs": [torch.full((2,), float(t)) for t in range(T + 1)], "action": [torch.tensor(1)] * T,
+              "reward": [1.0] * T, "policy": [torch.ones(3) / 3] * T, "candidates": [torch.zeros(0)] * T,
+              "root_value": [0.5] * T}
+        rb.add_episode(ep, term)
+    return rb
+
+
+def test_replay_lays_out_episodes_with_a_final_row():
+    rb = _replay_with_episodes([3, 2], [True, False])
+    d = rb.data
+    assert rb.size == 4 + 3
+    assert d["episode_end"][:rb.size].tolist() == [3, 3, 3, 3, 6, 6, 6]
+    assert d["terminated"][:rb.size].tolist() == [True] * 4 + [False] * 3
+    assert d["reward"][:rb.size].tolist() == [1, 1, 1, 0, 1, 1, 0]  # final rows carry no reward
+    assert d["obs"][3].tolist() == [3.0, 3.0]  # the final observation of episode 0
+
+
+def test_replay_never_samples_a_final_row_and_grows():
+    rb = _replay_with_episodes([5] * 300, [True] * 300)  # 1800 rows: past the initial capacity of 1024
+    idx, w = rb.sample(4096, 0.6, 0.4, torch.Generator().manual_seed(0))
+    assert rb.size == 1800 and (idx != rb.data["episode_end"][idx]).all()
+    assert ((w >= 0.1) & (w <= 1.0)).all()
+    sd = rb.state_dict()
+    rb2 = _replay_with_episodes([], [])
+    rb2.load_state_dict(sd)
+    assert rb2.size == 1800 and torch.equal(rb2.data["obs"][:1800], rb.data["obs"][:1800])
