@@ -3,7 +3,8 @@
 Part 1 times the search alone, with a recurrent_fn whose cost is negligible (a few element-wise ops),
 for discrete actions (A = 16) and continuous candidates (K = 16, action_dim 3). Part 2 runs the same search
 with the real ObjectZeroNet (K = 5 slots, D = 64, H = 128, heads not zero-initialised so priors and values
-vary) and splits the wall time into time spent inside recurrent_fn (the network) and the rest (the tree).
+vary) and splits the wall time into the network (initial_inference + every recurrent_fn call) and the rest
+(the tree).
 Issue 5's targets: the tree alone reaches 2.8e5 root-simulations/s at B = 1536, n = 32 (what EZ-V2's C++
 tree does single-threaded), and at B >= 256 the tree costs less than the network.
 
@@ -124,10 +125,13 @@ def part2(args, device):
                 spent[0] += time.perf_counter() - t
                 return out
             gen = torch.Generator(device=device).manual_seed(0)
-            def run():
-                spent[0] = 0.0
+            def run():  # the root's initial_inference counts as network time too
+                sync(device)
+                t = time.perf_counter()
                 with torch.no_grad():
                     root = net.initial_inference(slots)
+                sync(device)
+                spent[0] = time.perf_counter() - t
                 out = gumbel_search(root, rec, args.num_simulations, args.num_considered, generator=gen)
                 return out, spent[0]
             # keep the network time of the fastest run so the split is consistent
