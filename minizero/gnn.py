@@ -126,7 +126,7 @@ def squashed_normal_log_prob(mu, sigma, action, eps=1e-6):
 
 def squashed_normal_sample(mu, sigma, num_samples: int, generator=None) -> torch.Tensor:
     """Reparameterised samples a = tanh(mu + sigma * noise): mu, sigma [B, A] -> [B, N, A]."""
-    noise = torch.randn(mu.shape[0], num_samples, mu.shape[1], device=mu.device, generator=generator)
+    noise = torch.randn(mu.shape[0], num_samples, mu.shape[1], device=mu.device, dtype=mu.dtype, generator=generator)
     return torch.tanh(mu[:, None] + sigma[:, None] * noise)
 
 

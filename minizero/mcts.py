@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import torch
 
+from minizero.gnn import squashed_normal_sample
+
 LOW_LOGIT = -1e9  # stands in for -inf in logits, so softmax and max never meet inf - inf (mctx low_logit)
 
 
@@ -175,8 +177,7 @@ def interior_action(logits, sigma_q, child_visits, valid):
 
 def sample_squashed_gaussian(mu, sigma, num: int, generator=None):
     """a = tanh(mu + sigma * eps), clipped to +-0.999 (EZ-V2): mu, sigma [B, dim] -> [B, num, dim]."""
-    eps = torch.randn((mu.shape[0], num, mu.shape[1]), generator=generator, device=mu.device, dtype=mu.dtype)
-    return torch.tanh(mu[:, None] + sigma[:, None] * eps).clamp(-0.999, 0.999)
+    return squashed_normal_sample(mu, sigma, num, generator).clamp(-0.999, 0.999)
 
 
 def root_candidates(mu, sigma, num_policy=4, num_wide=12, wide_scale=3.0, evaluation=False, generator=None):

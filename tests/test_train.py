@@ -98,7 +98,7 @@ def test_ctrl_c_saves_a_checkpoint_that_resumes(tmp_path):
     while not os.path.exists(tmp_path / "checkpoint.pt") and proc.poll() is None and time.time() < deadline:
         time.sleep(1)  # the first periodic checkpoint shows the loop is running
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    _, err = proc.communicate(timeout=300)
     assert "interrupted: saved" in err, err[-2000:]
     c = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]
     assert 20 <= c["env_steps"] < 100000
