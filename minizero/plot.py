@@ -1,0 +1,149 @@
+"""Figures of the paper's results (§6): Fig. 2 learning curves and Fig. 3/4 attention maps.
+
+Fig. 2 shows success rate and return (each averaged over 30 evaluation episodes) against environment
+steps, as mean +- standard deviation over 3 seeds. Seeds are evaluated at different env steps, so each
+seed's curve is linearly interpolated onto one common grid first:
+
+    grid = linspace(max_s first_step_s, min_s last_step_s, n)      (only where every seed has data)
+    mean(x) = 1/S sum_s y_s(x),   std(x) = sqrt(1/S sum_s (y_s(x) - mean(x))^2)
+
+Runs are read from data/results/<env>/<method>/seed<k>.csv or .../seed<k>/progress.csv (both are
+train.py's progress.csv format: env_steps, success_rate, mean_return, ...), e.g. a run made with
+`python minizero/train.py --run-dir data/results/ObjectReaching/objectzero/seed0`.
+
+Run:
+    python minizero/plot.py --results data/results --out data/fig2.png
+In code: `figure2(load_results("data/results"), "data/fig2.png")`; attention maps of a slots checkpoint:
+`attention_maps("data/slots/ObjectReaching_slate.pt", frames, "maps.png")` (drawn by slots.attention_figure).
+"""
+from __future__ import annotations
+
+import csv
+import glob
+import os
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from minizero.slots import attention_figure  # Fig. 3/4 figure: one helper, kept beside the slot models
+
+# Known names first, in the paper's legend order; anything else follows alphabetically.
+ENV_ORDER = ["ObjectReaching", "BlockLifting", "Shapes2D"]
+METHOD_ORDER = ["objectzero", "ez-v2", "dreamerv3", "roca", "ocrl", "oc-ca", "oc-sa"]
+METRICS = {"success_rate": "success rate", "mean_return": "return"}
+
+
+def read_run(path: str) -> dict[str, np.ndarray]:
+    """One progress.csv -> {column: float array}; empty cells become NaN, rows are sorted by env_steps."""
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    if not rows or "env_steps" not in rows[0]:
+        raise ValueError(f"{path!r} has no env_steps column or no rows; expected train.py's progress.csv format "
+                         f"(env_steps,success_rate,mean_return,...)")
+    cols = {k: np.array([float(r[k]) if r.get(k) not in ("", None) else np.nan for r in rows]) for k in rows[0]}
+    order = np.argsort(cols["env_steps"], kind="stable")
+    return {k: v[order] for k, v in cols.items()}
+
+
+def _ordered(names, known):
+    return sorted(names, key=lambda n: (known.index(n) if n in known else len(known), n))
+
+
+def load_results(root: str = "data/results") -> dict[str, dict[str, list[dict]]]:
+    """{env: {method: [run, ...]}} of every seed CSV under root (see the module docstring for the layout)."""
+    found: dict[str, dict[str, list]] = {}
+    paths = glob.glob(os.path.join(root, "*", "*", "seed*.csv")) + \
+        glob.glob(os.path.join(root, "*", "*", "seed*", "progress.csv"))
+    for path in sorted(paths):
+        rel = os.path.relpath(path, root).split(os.sep)
+        env, method, seed = rel[0], rel[1], int(re.sub(r"\D", "", rel[2]) or 0)
+        found.setdefault(env, {}).setdefault(method, []).append(dict(read_run(path), seed=seed, path=path))
+    return {e: {m: found[e][m] for m in _ordered(found[e], METHOD_ORDER)} for e in _ordered(found, ENV_ORDER)}
+
+
+def mean_std(runs: list[dict], key: str, num: int = 100) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Seeds interpolated onto a common env-step grid -> (grid [n], mean [n], std [n]) (population std)."""
+    curves = []
+    for r in runs:
+        ok = ~np.isnan(r[key]) & ~np.isnan(r["env_steps"])
+        if ok.any():
+            curves.append((r["env_steps"][ok], r[key][ok]))
+    if not curves:
+        raise ValueError(f"no run has values in column {key!r}")
+    lo, hi = max(x[0] for x, _ in curves), min(x[-1] for x, _ in curves)  # where every seed has data
+    grid = np.linspace(lo, hi, num) if hi > lo else np.array([hi])
+    ys = np.stack([np.interp(grid, x, y) for x, y in curves])  # [S, n]
+    return grid, ys.mean(0), ys.std(0)
+
+
+def figure2(results: dict, path: str | None = None, metrics=tuple(METRICS), num: int = 100):
+    """Paper Fig. 2: a row per metric, a column per task, a line (mean) and band (+-std) per method."""
+    import matplotlib.pyplot as plt
+
+    if not results:
+        raise ValueError("no runs to plot: expected data/results/<env>/<method>/seed<k>.csv files "
+                         "(train.py / baselines.py progress.csv); run some first or pass --results DIR")
+    envs = list(results)
+    methods = _ordered({m for e in envs for m in results[e]}, METHOD_ORDER)
+    colors = {m: plt.cm.tab10(i % 10) for i, m in enumerate(methods)}  # one colour per method in every panel
+    fig, axes = plt.subplots(len(metrics), len(envs), figsize=(4.2 * len(envs), 3.0 * len(metrics)), squeeze=False)
+    for j, env in enumerate(envs):
+        for i, key in enumerate(metrics):
+            ax = axes[i, j]
+            for m, runs in results[env].items():
+                grid, mean, std = mean_std(runs, key, num)
+                ax.plot(grid, mean, color=colors[m], label=f"{m} ({len(runs)} seeds)")
+                ax.fill_between(grid, mean - std, mean + std, color=colors[m], alpha=0.2, linewidth=0)
+            ax.set_xlabel("env steps")
+            ax.set_ylabel(METRICS.get(key, key))
+            ax.grid(alpha=0.3)
+            if i == 0:
+                ax.set_title(env)
+            if key == "success_rate":
+                ax.set_ylim(-0.05, 1.05)
+        axes[0, j].legend(fontsize=7)
+    fig.tight_layout()
+    if path is not None:
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        fig.savefig(path, dpi=120)
+    return fig
+
+
+def attention_maps(checkpoint: str, frames: np.ndarray, path: str, title: str = "") -> None:
+    """Fig. 3/4: each frame uint8 [N, H, W, 3] and what every slot of a pretrained extractor attends to."""
+    from minizero.slots import SlotsExtractor
+
+    extractor = SlotsExtractor.from_checkpoint(checkpoint, device="cpu")
+    _, masks = extractor.step(frames, return_masks=True)  # fresh slots per frame: [N, K, H, W]
+    attention_figure(path, frames, masks.cpu(), title or os.path.basename(checkpoint))
+
+
+@dataclass
+class PlotArgs:
+    """Draw the paper's Fig. 2 from every run CSV under --results."""
+    results: str = "data/results"
+    """folder laid out as <env>/<method>/seed<k>.csv (or seed<k>/progress.csv)"""
+    out: str = "data/fig2.png"
+    """PNG to write"""
+
+
+def main(argv: list[str] | None = None) -> str:
+    import matplotlib
+    import tyro
+
+    matplotlib.use("Agg")  # a file, no window
+    args = tyro.cli(PlotArgs, args=argv)
+    results = load_results(args.results)
+    if not results:
+        raise SystemExit(f"error: no seed*.csv or seed*/progress.csv under {args.results!r} (layout "
+                         f"<env>/<method>/seed<k>.csv); run train.py / baselines.py with --run-dir there first")
+    figure2(results, args.out)
+    for env, methods in results.items():
+        print(env + ": " + ", ".join(f"{m} x{len(r)}" for m, r in methods.items()))
+    print(f"wrote {args.out}")
+    return args.out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,108 @@
+"""baselines.py (OCRL's PPO on frozen slots): a tiny run per env finishes and writes train.py's CSV; the slot
+pooling ignores slot order; the env wrapper hands out slots; the grid parses; bad input is refused clearly."""
+import csv
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("stable_baselines3")
+
+from minizero import baselines, slots  # noqa: E402
+from minizero.envs import make_env  # noqa: E402
+from minizero.train import LOG_FIELDS  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TINY = ["--num-envs", "2", "--n-steps", "16", "--batch-size", "16", "--n-epochs", "1", "--eval-interval", "32",
+        "--eval-episodes", "3", "--max-episode-steps", "10", "--d-model", "16", "--nhead", "2",
+        "--dim-feedforward", "32", "--threads", "1", "--device", "cpu"]
+
+
+@pytest.fixture(scope="module")
+def slots_ckpt(tmp_path_factory):
+    """The shipped slots checkpoint of an env, or (if none is shipped) a tiny SLATE pretrained here
+    (the same idea as tests/test_train.py's fixture)."""
+    made = {}
+
+    def get(env):
+        path = os.path.join(ROOT, "data", "slots", f"{env}_slate.pt")
+        if os.path.exists(path):
+            return path
+        if env not in made:
+            d = tmp_path_factory.mktemp(f"slots_{env}")
+            subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "slots.py"), "pretrain", "--env", env,
+                            "--frames", "64", "--steps", "4", "--eval-every", "4", "--threads", "1",
+                            "--out", str(d / "slate.pt"), "--frames-path", str(d / "frames.npz")],
+                           cwd=ROOT, check=True, capture_output=True, timeout=300)
+            made[env] = str(d / "slate.pt")
+        return made[env]
+    return get
+
+
+def run_baseline(args, timeout=300):
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "baselines.py")] + args, cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout)
+    return proc
+
+
+@pytest.mark.parametrize("env", ["Shapes2D", "ObjectReaching"])
+def test_tiny_run_writes_the_train_csv(env, tmp_path, slots_ckpt):
+    proc = run_baseline(["--env", env, "--env-steps", "64", "--seed", "1", "--run-dir", str(tmp_path),
+                         "--slots-checkpoint", slots_ckpt(env)] + TINY)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    with open(tmp_path / "progress.csv") as f:
+        reader = csv.DictReader(f)
+        rows = list(reader)
+    assert reader.fieldnames == LOG_FIELDS  # plot.py reads both methods' runs the same way
+    assert [int(r["env_steps"]) for r in rows] == [32, 64]  # every --eval-interval env steps (2 envs x 16)
+    for r in rows:
+        assert 0.0 <= float(r["success_rate"]) <= 1.0 and np.isfinite(float(r["mean_return"]))
+    assert int(rows[-1]["updates"]) == 2 and rows[-1]["loss_total"] != ""  # one PPO epoch of 32 / 16 minibatches
+    assert (tmp_path / "model.zip").stat().st_size > 0
+
+
+def test_pooling_ignores_slot_order():
+    space = baselines.gym.spaces.Box(-np.inf, np.inf, (5, 12), np.float32)
+    torch.manual_seed(0)
+    pool = baselines.SlotTransformer(space, d_model=16, nhead=2, dim_feedforward=32, dropout=0.0).eval()
+    x = torch.randn(3, 5, 12)  # [B, K, D]
+    out = pool(x)
+    assert out.shape == (3, pool.features_dim)
+    torch.testing.assert_close(pool(x[:, torch.randperm(5)]), out)  # a set of slots: no positional encoding
+    assert not torch.allclose(pool(x[[1, 2, 0]]), out)  # but the batch entries are not mixed up
+
+
+def test_wrapper_gives_slots_carried_through_the_episode():
+    torch.manual_seed(0)
+    model = slots.SLATE(slots.SlateConfig(vocab_size=16, num_slots=4, slot_dim=8, mlp_dim=16, d_model=16,
+                                          num_layers=1, num_heads=2))
+    env = baselines.SlotsObservation(make_env("Shapes2D", max_steps=5), model.eval(), "cpu")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (4, 8) and obs.dtype == np.float32 and env.observation_space.contains(obs)
+    np.testing.assert_array_equal(env.extractor.slots[0].numpy(), obs)  # the next step starts from these
+    obs2, *_ = env.step(0)
+    assert obs2.shape == (4, 8) and not np.array_equal(obs, obs2)
+    env.reset(seed=0)
+    assert env.extractor.slots.shape == (1, 4, 8)  # reset() restarted from fresh slots, batch of one
+
+
+def test_grid_lines_parse_into_configs():
+    lines = baselines.grid_commands(baselines.Config(env="Shapes2D", seed=2, env_steps=1000))
+    assert len(lines) == int(np.prod([len(v) for v in baselines.GRID.values()]))
+    assert len(set(lines)) == len(lines)
+    import tyro
+    cfgs = [tyro.cli(baselines.Config, args=line.split()[2:]) for line in lines]
+    assert {c.lr for c in cfgs} == set(baselines.GRID["lr"]) and all(c.seed == 2 and c.env == "Shapes2D" for c in cfgs)
+    assert len({c.run_dir for c in cfgs}) == len(cfgs)
+
+
+def test_bad_input_is_refused(tmp_path):
+    proc = run_baseline(["--env", "Shapes2D", "--slots-checkpoint", str(tmp_path / "none.pt"), "--run-dir", str(tmp_path)])
+    assert proc.returncode != 0 and "slots.py pretrain" in proc.stderr
+    with pytest.raises(ValueError, match="--nhead"):
+        baselines.validate(baselines.Config(d_model=30, nhead=8))
+    with pytest.raises(ValueError, match="--batch-size"):
+        baselines.validate(baselines.Config(batch_size=1))
