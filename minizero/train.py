@@ -113,8 +113,9 @@ class Config:
     """Env steps between checkpoints."""
     max_episode_steps: int = 0
     """Episode time limit; 0 = the env's own (ObjectReaching, BlockLifting: 125; Shapes2D: 100)."""
-    threads: int = 0
-    """torch CPU threads; 0 = torch's default (one per core). 1 is faster when other jobs share the cores."""
+    threads: int = 1
+    """torch CPU threads; 0 = torch's default. 1: small search batches gain nothing from more, and torch's
+    thread pool stalls badly when another process shares the cores (benchmarks/RESULTS.md)."""
 
 
 PRESETS = {
