@@ -126,6 +126,9 @@ class SlateConfig:
     """decoder heads (paper 4)"""
     dropout: float = 0.1
     """decoder dropout (paper 0.1)"""
+    encoder: str = "tokens"
+    """Slot Attention input: 'tokens' = dVAE token embeddings (official SLATE, 16x16 masks) or 'cnn' = a small CNN
+    at stride 2 (32x32 masks; STEVE/OCRL use a full-resolution CNN). 16x16 masks cap FG-ARI on small objects"""
 
 
 def conv_block(cin: int, cout: int, k: int, stride: int = 1, pad: int = 0) -> nn.Module:
@@ -179,6 +182,11 @@ class SLATE(nn.Module):
         self.bos = nn.Parameter(torch.zeros(1, 1, cfg.d_model))
         self.pos = nn.Parameter(torch.randn(1, n_tokens, cfg.d_model) * 0.02)
         # Slot Attention reads token embeddings + learned positions (official SLATE), after LN + MLP.
+        if cfg.encoder == "cnn":                                               # [B, 3, H, W] -> [B, d, H/2, W/2]
+            self.cnn = nn.Sequential(conv_block(3, 64, 5, 2, 2), conv_block(64, 64, 3, 1, 1), nn.Conv2d(64, cfg.d_model, 1))
+            self.cnn_pos = nn.Parameter(torch.randn(1, (cfg.image_size // 2) ** 2, cfg.d_model) * 0.02)
+        elif cfg.encoder != "tokens":
+            raise ValueError(f"SlateConfig.encoder must be 'tokens' or 'cnn', got {cfg.encoder!r}")
         self.input_mlp = nn.Sequential(nn.LayerNorm(cfg.d_model), nn.Linear(cfg.d_model, cfg.d_model), nn.ReLU(),
                                        nn.Linear(cfg.d_model, cfg.d_model))
         self.slot_attention = SlotAttention(cfg.d_model, cfg.num_slots, cfg.slot_dim, cfg.mlp_dim, cfg.iters)
@@ -193,8 +201,11 @@ class SLATE(nn.Module):
 
     def encode(self, image: torch.Tensor, slots: torch.Tensor | None = None, z_hard: torch.Tensor | None = None):
         """image [B, 3, H, W] -> slots [B, K, D], masks [B, K, N] (Slot Attention attention over tokens)."""
-        z_hard = self.tokens(image) if z_hard is None else z_hard
-        inputs = self.input_mlp(self.dictionary(z_hard) + self.pos)             # [B, N, d]
+        if self.cfg.encoder == "cnn":
+            inputs = self.input_mlp(self.cnn(image).flatten(2).transpose(1, 2) + self.cnn_pos)  # [B, HW/4, d]
+        else:
+            z_hard = self.tokens(image) if z_hard is None else z_hard
+            inputs = self.input_mlp(self.dictionary(z_hard) + self.pos)         # [B, N, d]
         slots, attn = self.slot_attention(inputs, slots)
         return slots, attn
 
@@ -466,6 +477,11 @@ class PretrainArgs:
     """K; 0 = the env's default (objects + robot + background)"""
     vocab_size: int = 128
     """SLATE dVAE vocabulary (paper 4096)"""
+    encoder: str = "tokens"
+    """SLATE Slot Attention input: 'tokens' or 'cnn' (see SlateConfig.encoder)"""
+    init_from: str = ""
+    """warm start: copy every weight whose name and shape match from this checkpoint (e.g. a 'tokens' run's
+    dVAE and decoder into a 'cnn' run); the step count starts at 0"""
     slot_dim: int = 64
     """D (paper 192 SLATE / 64 DINOSAUR)"""
     steps: int = 30000
@@ -521,7 +537,8 @@ def load_frames(env: str, frames: int, seed: int, path: str = "") -> dict:
 def build_model(args: PretrainArgs, image_size: int) -> nn.Module:
     k = args.num_slots or DEFAULT_SLOTS.get(args.env, 6)
     if args.model == "slate":
-        return SLATE(SlateConfig(image_size=image_size, vocab_size=args.vocab_size, num_slots=k, slot_dim=args.slot_dim))
+        return SLATE(SlateConfig(image_size=image_size, vocab_size=args.vocab_size, num_slots=k, slot_dim=args.slot_dim,
+                                 encoder=args.encoder))
     return DINOSAUR(DinosaurConfig(image_size=image_size, num_slots=k, slot_dim=args.slot_dim))
 
 
@@ -551,6 +568,15 @@ def lr_of(opt, name: str) -> float:
     return next(g["lr"] for g in opt.param_groups if g["name"] == name)
 
 
+def warm_start(model: nn.Module, path: str) -> int:
+    """Copy every tensor whose name and shape match from a checkpoint of the same model family; returns how many."""
+    source = load_checkpoint(path, expect="slate" if isinstance(model, SLATE) else "dinosaur")[0].state_dict()
+    own = model.state_dict()
+    copied = {k: v for k, v in source.items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(copied, strict=False)
+    return len(copied)
+
+
 def pretrain(args: PretrainArgs) -> str:
     from tqdm import tqdm
     torch.manual_seed(args.seed)
@@ -569,6 +595,8 @@ def pretrain(args: PretrainArgs) -> str:
         model.backbone.requires_grad_(False) if isinstance(model, DINOSAUR) else None
     else:
         model = build_model(args, int(train_frames.shape[1])).to(device)
+    if args.init_from:
+        print(f"warm start from {args.init_from}: copied {warm_start(model, args.init_from)} tensors")
     out = args.out or os.path.join("data", "slots", f"{args.env}_{args.model}.pt")
     log_path = out.removesuffix(".pt") + ".csv"
     start = time.time()
@@ -587,7 +615,7 @@ def pretrain(args: PretrainArgs) -> str:
     groups = {"dvae": [], "encoder": [], "decoder": []}
     for name, p in model.named_parameters():
         if p.requires_grad:
-            key = "dvae" if name.startswith("dvae") else "encoder" if name.startswith(("slot_attention", "input_mlp")) else "decoder"
+            key = "dvae" if name.startswith("dvae") else "encoder" if name.startswith(("slot_attention", "input_mlp", "cnn")) else "decoder"
             groups[key].append(p)
     base = {"dvae": args.lr_dvae, "encoder": args.lr_encoder, "decoder": args.lr_decoder}
     opt = torch.optim.Adam([{"params": v, "lr": base[k], "name": k} for k, v in groups.items() if v])

@@ -1,11 +1,13 @@
 """Tests for minizero/slots.py on synthetic images (coloured squares on a background with known masks)."""
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
 from minizero.slots import (DINOSAUR, SLATE, DinosaurConfig, PretrainArgs, SlateConfig, SlotAttention, SlotsExtractor,
                             EvaluateArgs, evaluate, fg_ari, load_checkpoint, mean_best_overlap, pretrain,
-                            save_checkpoint, slot_consistency, to_image)
+                            save_checkpoint, slot_consistency, to_image, warm_start)
 
 torch.set_num_threads(2)
 TINY_SLATE = SlateConfig(image_size=32, vocab_size=16, num_slots=4, slot_dim=16, mlp_dim=32, d_model=16,
@@ -43,6 +45,12 @@ def test_output_shapes(data):
     assert slots.shape == (5, 4, 16) and attn.shape == (5, 4, 10)
     out = SLATE(TINY_SLATE)(x)
     assert out["slots"].shape == (5, 4, 16) and out["masks"].shape == (5, 4, 64) and out["recon"].shape == x.shape
+    cnn = SLATE(dataclasses.replace(TINY_SLATE, encoder="cnn"))            # Slot Attention over a stride-2 CNN
+    out = cnn(x)
+    assert out["slots"].shape == (5, 4, 16) and out["masks"].shape == (5, 4, 256)
+    assert SlotsExtractor(cnn, device="cpu").step(data["frames"][:5], return_masks=True)[1].shape == (5, 4, 32, 32)
+    with pytest.raises(ValueError, match="encoder must be"):
+        SLATE(dataclasses.replace(TINY_SLATE, encoder="resnet"))
     out = DINOSAUR(TINY_DINO)(x)
     assert out["slots"].shape == (5, 4, 16) and out["masks"].shape == (5, 4, 64) and out["loss"].ndim == 0
     for model in (SLATE(TINY_SLATE), DINOSAUR(TINY_DINO)):
@@ -215,4 +223,11 @@ def test_pretrain_resume_continues_steps(tmp_path):
     pretrain(PretrainArgs(steps=2, **kw))
     pretrain(PretrainArgs(steps=4, resume=out, **kw))
     assert load_checkpoint(out)[1]["steps"] == 4
+    source = load_checkpoint(out)[0]
+    cnn = SLATE(dataclasses.replace(source.cfg, encoder="cnn"))            # warm start a 'cnn' model from it
+    before = cnn.cnn[0][0].weight.clone()
+    assert warm_start(cnn, out) == len(source.state_dict())
+    assert torch.equal(cnn.dvae.encoder[0][0].weight, source.dvae.encoder[0][0].weight)
+    assert torch.equal(cnn.decoder[0].qkv.weight, source.decoder[0].qkv.weight)
+    assert torch.equal(cnn.cnn[0][0].weight, before)                       # new parts keep their init
     assert [r.split(",")[0] for r in open(out.removesuffix(".pt") + ".csv").read().splitlines()] == ["step", "2", "4"]
