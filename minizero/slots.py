@@ -19,6 +19,7 @@ Run:
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import time
@@ -30,7 +31,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from minizero.common import atomic_torch_save, pick_device
+from minizero.common import atomic_torch_save, atomic_write_text, pick_device
 
 CHECKPOINT_FORMAT = "minizero.slots/1"
 # K = objects + background; the robot counts as an object (CONVENTIONS: envs.py segmentation).
@@ -734,6 +735,9 @@ def evaluate(args: EvaluateArgs) -> dict:
     print(f"| {args.checkpoint} | {len(data['frames'])} | {metrics['fg_ari']:.3f} | {metrics['mbo']:.3f} | "
           f"{metrics['consistency_preinit']:.3f} | {metrics['consistency_fresh']:.3f} |")
     print(f"figure: {figure}")
+    metrics.update(checkpoint=args.checkpoint, env=env, heldout_frames=len(data["frames"]), heldout_seed=args.seed,
+                   train_steps=meta.get("steps"), train_seconds=meta.get("seconds"), train_frames=meta.get("dataset_frames"))
+    atomic_write_text(json.dumps(metrics, indent=1), args.checkpoint.removesuffix(".pt") + "_metrics.json")
     return metrics
 
 
