@@ -95,6 +95,10 @@ class Config:
     """Prioritised replay exponent."""
     priority_beta: float = 0.4
     """Importance-weight exponent (weights clipped to [0.1, 1])."""
+    value_max: float = 299.0
+    """Value support: 51 bins over h(-value_max)..h(value_max) (EZ-V2 DMC: 299)."""
+    wide_scale: float = 3.0
+    """Continuous: sigma multiplier of the wide root candidates (EZ-V2 std_magnification: 3)."""
     w_reward: float = 1.0
     """lambda_1 of eq. 1."""
     w_policy: float = 1.0
@@ -190,11 +194,15 @@ class Observer:
 
 def net_config(cfg: Config, env, observer: Observer) -> gnn.NetConfig:
     space = env.action_space
-    act = dict(num_actions=int(space.n)) if hasattr(space, "n") else dict(action_dim=int(space.shape[0]))
+    kw = dict(num_actions=int(space.n)) if hasattr(space, "n") else dict(action_dim=int(space.shape[0]))
     if cfg.agent == "objectzero":
         ex = observer.extractor
-        return gnn.NetConfig(arch="objectzero", num_slots=ex.num_slots, slot_dim=ex.slot_dim, hidden=cfg.hidden, **act)
-    return gnn.NetConfig(arch="monolithic", image_size=env.observation_space.shape[0], **act)
+        kw.update(num_slots=ex.num_slots, slot_dim=ex.slot_dim, hidden=cfg.hidden)
+    else:
+        kw.update(image_size=env.observation_space.shape[0])
+    value_support = gnn.Support(-cfg.value_max, cfg.value_max, 51)
+    return gnn.NetConfig(arch="objectzero" if cfg.agent == "objectzero" else "monolithic",
+                         value_support=value_support, **kw)
 
 
 def run_search(net, x: torch.Tensor, cfg: Config, evaluation: bool, gen: torch.Generator) -> mcts.SearchOutput:
@@ -205,7 +213,8 @@ def run_search(net, x: torch.Tensor, cfg: Config, evaluation: bool, gen: torch.G
         n_policy = max(1, cfg.num_candidates // 4)  # EZ-V2: 4 of 16 from the policy, 12 with 3x sigma
         return mcts.gumbel_search(root, mcts.recurrent_fn_from_net(net), cfg.num_simulations, cfg.num_candidates,
                                   discount=cfg.discount, evaluation=evaluation, generator=gen,
-                                  num_policy_samples=n_policy, num_wide_samples=cfg.num_candidates - n_policy)
+                                  num_policy_samples=n_policy, num_wide_samples=cfg.num_candidates - n_policy,
+                                  wide_scale=cfg.wide_scale)
 
 
 def env_action(out: mcts.SearchOutput, i: int):

@@ -13,6 +13,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = [
     "notebooks/01_pretrain_slate.ipynb",
+    "notebooks/02_train_objectzero.ipynb",
     "notebooks/03_plot_results.ipynb",
 ]
 
