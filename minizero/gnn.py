@@ -156,7 +156,10 @@ class NetConfig:
     reward_support: Support = field(default_factory=reward_support_dmc)
     """reward bins (EZ-V2 DMC: 51 over [h(-2), h(2)])"""
     zero_init_heads: bool = True
-    """zero the last layer of the reward, policy and (discrete only, as EZ-V2) value heads (EZ-V2 init_zero)"""
+    """zero the last layer of the reward, policy and value heads (EZ-V2 init_zero)"""
+    zero_init_value: bool = True
+    """zero the value output also for continuous actions (EZ-V2 does not; with returns <= 1 an untrained
+    value head then starts near v = 20 and every early TD target inherits it: measured in notebook 02)"""
     num_slots: int = 6
     """ObjectZero: slots K per state (paper: 10)"""
     slot_dim: int = 64
@@ -356,9 +359,9 @@ class ObjectZeroNet(_ZeroNet):
         kw = dict(edges=c.edges, knn_k=c.knn_k)
         self.dynamics_gnn = GNN(c.slot_dim, c.hidden, c.slot_dim, action_dim=c.action_size, **kw)
         self.reward_head = GNNHead(c.slot_dim, c.hidden, c.reward_support.num_bins, zero_init=c.zero_init_heads, **kw)
-        # EZ-V2 zero-inits the value output only for discrete actions (init_zero=False if is_continuous)
+        # EZ-V2 zero-inits the value output only for discrete actions; zero_init_value extends it to continuous
         self.value_head = GNNHead(c.slot_dim, c.hidden, c.value_support.num_bins,
-                                  zero_init=c.zero_init_heads and not c.continuous, **kw)
+                                  zero_init=c.zero_init_heads and (c.zero_init_value or not c.continuous), **kw)
         policy_out = 2 * c.action_dim if c.continuous else c.num_actions
         self.policy_head = GNNHead(c.slot_dim, c.hidden, policy_out, zero_init=c.zero_init_heads, **kw)
 
@@ -457,8 +460,9 @@ class MonolithicNet(_ZeroNet):
                                  nn.ReLU(), nn.Flatten())
 
         self.pred_block = ResidualBlock(C, C)
+        zero_value = c.zero_init_heads and (c.zero_init_value or not c.continuous)
         self.value_head = nn.Sequential(reduce(), bn_mlp(flat, c.head_hidden, c.value_support.num_bins,
-                                                         zero_init=c.zero_init_heads and not c.continuous))
+                                                         zero_init=zero_value))
         policy_out, policy_hidden = (2 * c.action_dim, 64) if c.continuous else (c.num_actions, c.head_hidden)
         self.policy_head = nn.Sequential(reduce(), bn_mlp(flat, policy_hidden, policy_out, zero_init=c.zero_init_heads))
         self.reward_head = nn.Sequential(reduce(), bn_mlp(flat, c.head_hidden, c.reward_support.num_bins,

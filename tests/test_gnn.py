@@ -327,3 +327,14 @@ def test_monolithic_consistency_loss():
     loss.sum().backward()
     assert target.grad is None and pred.grad is not None  # stop-gradient on the target branch
     assert net.prediction[0].weight.grad is not None
+
+
+@pytest.mark.parametrize("arch", ["objectzero", "monolithic"])
+def test_untrained_continuous_value_starts_at_zero(arch):
+    # zero_init_value (default): an untrained head must not hand the first TD targets a made-up value
+    from minizero.gnn import NetConfig, make_net
+    net = make_net(NetConfig(arch=arch, action_dim=3)).eval()
+    x = torch.rand(4, 6, 64) if arch == "objectzero" else torch.randint(0, 255, (4, 64, 64, 3), dtype=torch.uint8)
+    assert torch.allclose(net.initial_inference(x).value, torch.zeros(4), atol=1e-5)
+    net = make_net(NetConfig(arch=arch, action_dim=3, zero_init_value=False)).eval()
+    assert net.initial_inference(x).value.abs().max() > 1e-3  # EZ-V2's continuous init
