@@ -159,7 +159,7 @@ class NetConfig:
     """zero the last layer of the reward, policy and value heads (EZ-V2 init_zero)"""
     zero_init_value: bool = True
     """zero the value output also for continuous actions (EZ-V2 does not; with returns <= 1 an untrained
-    value head then starts near v = 20 and every early TD target inherits it: measured in notebook 02)"""
+    value head started at v = 20.8 on an ObjectReaching observation, and early TD targets inherit it)"""
     num_slots: int = 6
     """ObjectZero: slots K per state (paper: 10)"""
     slot_dim: int = 64

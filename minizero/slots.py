@@ -717,6 +717,7 @@ def attention_figure(path: str, frames: np.ndarray, masks: torch.Tensor, title: 
 
 
 def evaluate(args: EvaluateArgs) -> dict:
+    torch.manual_seed(args.seed)                                               # fixed slot samples: repeatable numbers
     model, meta = load_checkpoint(args.checkpoint, device=args.device)
     env = meta.get("env", "ObjectReaching")
     data = load_frames(env, args.frames, args.seed, args.frames_path)
