@@ -704,7 +704,8 @@ def attention_figure(path: str, frames: np.ndarray, masks: torch.Tensor, title: 
     for i in range(n):
         axes[i, 0].imshow(frames[i])
         for k in range(K):
-            axes[i, k + 1].imshow((frames[i] * masks[i, k, ..., None].numpy()).astype(np.uint8))  # image seen by slot k
+            m = masks[i, k, ..., None].numpy()
+            axes[i, k + 1].imshow((frames[i] * m + 255 * (1 - m)).astype(np.uint8))   # what slot k keeps; rest white
             if i == 0:
                 axes[i, k + 1].set_title(f"slot {k}", fontsize=8)
     axes[0, 0].set_title("image", fontsize=8)
