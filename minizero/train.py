@@ -52,7 +52,7 @@ class Config:
     resume: bool = False
     """Continue from <run_dir>/checkpoint.pt (counters, optimizer, replay buffer, RNG state)."""
     slots_checkpoint: str = ""
-    """Frozen slots extractor; default data/slots/<env>_slate.pt (BlockLifting: _dinosaur.pt; objectzero only)."""
+    """Frozen slots extractor (objectzero only); default: the env's entry in SHIPPED_SLOTS."""
     env_steps: int = 30_000
     """Total environment steps (summed over self-play envs)."""
     num_envs: int = 4
@@ -129,6 +129,10 @@ PRESETS = {
                   reanalyze_fraction=1.0, env_steps=100_000, eval_interval=5_000, checkpoint_interval=5_000),
 }
 AGENTS = ("objectzero", "ez-v2")
+# The best shipped slot extractor per env (data/slots/README.md). The paper uses DINOSAUR for Block Lifting;
+# ours has not separated objects yet, so Block Lifting falls back to SLATE.
+SHIPPED_SLOTS = {"ObjectReaching": "data/slots/ObjectReaching_slate.pt", "Shapes2D": "data/slots/Shapes2D_slate_cnn.pt",
+                 "BlockLifting": "data/slots/BlockLifting_slate.pt"}
 
 
 def parse_config(argv: list[str]) -> Config:
@@ -157,9 +161,8 @@ def validate(cfg: Config) -> Config:
         raise ValueError("--num-candidates must be >= 2 for a search with several simulations")
     if not cfg.run_dir:
         cfg.run_dir = os.path.join("runs", f"{cfg.env}_{cfg.agent}_s{cfg.seed}")
-    if cfg.agent == "objectzero" and not cfg.slots_checkpoint:  # the paper: SLATE, DINOSAUR for Block Lifting
-        model = "dinosaur" if cfg.env == "BlockLifting" else "slate"
-        cfg.slots_checkpoint = os.path.join("data", "slots", f"{cfg.env}_{model}.pt")
+    if cfg.agent == "objectzero" and not cfg.slots_checkpoint:
+        cfg.slots_checkpoint = SHIPPED_SLOTS.get(cfg.env, os.path.join("data", "slots", f"{cfg.env}_slate.pt"))
     return cfg
 
 
