@@ -243,7 +243,7 @@ def gumbel_search(root, recurrent_fn, num_simulations: int = 32, num_considered:
     """
     continuous = isinstance(root.policy, (tuple, list))
     value, state = root.value, root.state
-    B, device = value.shape[0], value.device
+    device = value.device
     candidates = None
     if continuous:
         if invalid is not None:
@@ -258,7 +258,7 @@ def gumbel_search(root, recurrent_fn, num_simulations: int = 32, num_considered:
     else:
         logits = root.policy
     _check_root(value, logits, state, invalid, num_simulations, num_considered)
-    A, n = logits.shape[1], num_simulations
+    n = num_simulations
     valid = torch.ones_like(logits, dtype=torch.bool) if invalid is None else ~invalid
 
     if gumbel is None:

@@ -16,7 +16,6 @@ The run directory gets progress.csv (the data of the paper's Fig. 2) and checkpo
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
 import os
 import random
