@@ -395,12 +395,12 @@ class SelfPlay:
         return steps, finished
 
 
-def evaluate(net, cfg: Config, device, envs, gen) -> tuple[float, float]:
+def evaluate(net, cfg: Config, observer: Observer, envs, gen) -> tuple[float, float]:
     """Success rate and mean return over cfg.eval_episodes episodes, no Gumbel noise (paper Fig. 2).
 
     The same episode seeds every evaluation (10_000 + episode number), so curves compare like with like.
     """
-    observer = Observer(cfg, device)
+    observer.reset()
     E, n = len(envs), cfg.eval_episodes
     started = min(E, n)
     obs = np.stack([envs[i].reset(seed=10_000 + i)[0] for i in range(started)])
@@ -469,6 +469,7 @@ def train(cfg: Config) -> dict:
     # Partial episodes are not in the buffer: a resumed run starts fresh episodes (new seeds).
     play = SelfPlay(cfg, device, seed_offset=100 * counters["resumes"])
     eval_envs = make_envs(cfg, min(cfg.eval_episodes, 8))
+    eval_observer = Observer(cfg, device)  # its own slot state, loaded once for every evaluation
     net = gnn.make_net(net_config(cfg, play.envs[0], play.observer)).to(device)
     obs_shape = play.observer(play.obs[:1]).shape[1:]
     play.observer.reset()
@@ -512,7 +513,7 @@ def train(cfg: Config) -> dict:
     def log_row():
         nonlocal last_success
         t = time.perf_counter()
-        success, ret = evaluate(net, cfg, device, eval_envs, gen)
+        success, ret = evaluate(net, cfg, eval_observer, eval_envs, gen)
         timers["eval"] += time.perf_counter() - t
         last_success = success
         n = max(acc["n"], 1)
