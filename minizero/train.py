@@ -52,6 +52,9 @@ class Config:
     """Continue from <run_dir>/checkpoint.pt (counters, optimizer, replay buffer, RNG state)."""
     slots_checkpoint: str = ""
     """Frozen slots extractor (objectzero only); default: the env's entry in SHIPPED_SLOTS."""
+    slots: str = "learned"
+    """learned (the frozen extractor above) | oracle (ground-truth object slots from the simulator's masks: an
+    upper bound that checks the learner apart from the encoder; not an image-only agent)."""
     env_steps: int = 30_000
     """Total environment steps (summed over self-play envs)."""
     num_envs: int = 4
@@ -160,6 +163,10 @@ def validate(cfg: Config) -> Config:
         raise ValueError("--num-candidates must be >= 2 for a search with several simulations")
     if not cfg.run_dir:
         cfg.run_dir = os.path.join("runs", f"{cfg.env}_{cfg.agent}_s{cfg.seed}")
+    if cfg.slots not in ("learned", "oracle"):
+        raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned or oracle")
+    if cfg.slots == "oracle" and cfg.agent != "objectzero":
+        raise ValueError("--slots oracle needs --agent objectzero (EZ-V2 reads pixels)")
     if cfg.agent == "objectzero" and not cfg.slots_checkpoint:
         cfg.slots_checkpoint = SHIPPED_SLOTS.get(cfg.env, os.path.join("data", "slots", f"{cfg.env}_slate.pt"))
     return cfg
@@ -170,12 +177,42 @@ def validate(cfg: Config) -> Config:
 # ----------------------------------------------------------------------------------------------
 # The agent's parts: what the replay stores (frozen slots or images), the networks, the search.
 # ----------------------------------------------------------------------------------------------
+# Objects per env in info["segmentation"] (ids 1..N): Shapes2D's 5 shapes; ObjectReaching's finger + 4 cubes;
+# BlockLifting's robot + cube.
+ORACLE_OBJECTS = {"Shapes2D": 5, "ObjectReaching": 5, "BlockLifting": 2}
+
+
+def oracle_slots(obs: np.ndarray, seg: np.ndarray, num_objects: int) -> torch.Tensor:
+    """Ground-truth slots from the simulator: one per object id, [E, N, 11] = present, centroid (y, x),
+    box (y0, y1, x0, x1) in [-1, 1], sqrt(area), mean RGB. What a perfect object encoder could give."""
+    E, H, W = seg.shape
+    m = torch.as_tensor(seg)[:, None] == torch.arange(1, num_objects + 1)[None, :, None, None]  # [E, N, H, W]
+    mf, area = m.float(), m.sum((2, 3)).float()                                                # area [E, N]
+    present, denom = (area > 0).float(), area.clamp(min=1)
+    ys, xs = torch.linspace(-1, 1, H), torch.linspace(-1, 1, W)
+
+    def extent(any_, grid):  # first and last covered row (or column); 0 for an absent object
+        lo = torch.where(any_, grid, torch.inf).amin(-1)
+        hi = torch.where(any_, grid, -torch.inf).amax(-1)
+        return lo.nan_to_num(0, 0, 0) * present, hi.nan_to_num(0, 0, 0) * present
+
+    cy, cx = (mf.sum(3) * ys).sum(-1) / denom, (mf.sum(2) * xs).sum(-1) / denom
+    (y0, y1), (x0, x1) = extent(m.any(3), ys), extent(m.any(2), xs)
+    rgb = torch.einsum("enhw,ehwc->enc", mf, torch.as_tensor(obs).float() / 255) / denom[..., None]
+    size = (area / (H * W)).sqrt()
+    return torch.cat([torch.stack([present, cy, cx, y0, y1, x0, x1, size], -1), rgb], -1)
+
+
 class Observer:
-    """Env observations -> what the net reads: frozen slots (ObjectZero, §4.1) or raw images (EZ-V2)."""
+    """Env observations -> what the net reads: frozen slots (ObjectZero, §4.1), ground-truth slots
+    (--slots oracle, needs the segmentation) or raw images (EZ-V2)."""
 
     def __init__(self, cfg: Config, device: torch.device):
-        self.device, self.extractor = device, None
-        if cfg.agent == "objectzero":
+        self.device, self.extractor, self.oracle = device, None, 0
+        if cfg.agent == "objectzero" and cfg.slots == "oracle":
+            self.oracle = ORACLE_OBJECTS[cfg.env]
+            self.num_slots, self.slot_dim = self.oracle, 11
+        elif cfg.agent == "objectzero":
             from minizero.slots import SlotsExtractor
 
             if not os.path.exists(cfg.slots_checkpoint):
@@ -183,12 +220,16 @@ class Observer:
                     f"slots checkpoint {cfg.slots_checkpoint!r} not found; pretrain one with "
                     f"`python minizero/slots.py pretrain --env {cfg.env}` or pass --slots-checkpoint PATH")
             self.extractor = SlotsExtractor.from_checkpoint(cfg.slots_checkpoint, str(device))
+            self.num_slots, self.slot_dim = self.extractor.num_slots, self.extractor.slot_dim
 
     def reset(self, indices=None):
         if self.extractor is not None:
             self.extractor.reset(indices)
 
-    def __call__(self, obs: np.ndarray) -> torch.Tensor:  # uint8 [E, H, W, 3] -> slots [E, K, D] | images
+    def __call__(self, obs: np.ndarray, seg: np.ndarray | None = None) -> torch.Tensor:
+        """uint8 [E, H, W, 3] (and masks [E, H, W] for the oracle) -> slots [E, K, D] | images."""
+        if self.oracle:
+            return oracle_slots(obs, seg, self.oracle).to(self.device)
         if self.extractor is None:
             return torch.as_tensor(obs, device=self.device)
         return self.extractor.step(obs)
@@ -198,8 +239,7 @@ def net_config(cfg: Config, env, observer: Observer) -> gnn.NetConfig:
     space = env.action_space
     kw = dict(num_actions=int(space.n)) if hasattr(space, "n") else dict(action_dim=int(space.shape[0]))
     if cfg.agent == "objectzero":
-        ex = observer.extractor
-        kw.update(num_slots=ex.num_slots, slot_dim=ex.slot_dim, hidden=cfg.hidden)
+        kw.update(num_slots=observer.num_slots, slot_dim=observer.slot_dim, hidden=cfg.hidden)
     else:
         kw.update(image_size=env.observation_space.shape[0])
     value_support = gnn.Support(-cfg.value_max, cfg.value_max, 51)
@@ -347,7 +387,9 @@ class SelfPlay:
         self.cfg = cfg
         self.envs = make_envs(cfg, cfg.num_envs)
         self.observer = Observer(cfg, device)
-        self.obs = np.stack([e.reset(seed=cfg.seed * 1000 + seed_offset + i)[0] for i, e in enumerate(self.envs)])
+        first = [e.reset(seed=cfg.seed * 1000 + seed_offset + i) for i, e in enumerate(self.envs)]
+        self.obs = np.stack([o for o, _ in first])
+        self.seg = np.stack([info["segmentation"] for _, info in first])  # read only by --slots oracle
         self.episodes = [self._new_episode() for _ in self.envs]
         self.final = [None] * len(self.envs)  # (terminated, return, success) of an episode awaiting its last row
         self.returns = np.zeros(len(self.envs))
@@ -359,7 +401,7 @@ class SelfPlay:
     def step(self, net, replay: targets.Replay, gen, timers) -> tuple[int, list]:
         """One batched move in every env; finished episodes go to the replay. Returns (env steps, results)."""
         t0 = time.perf_counter()
-        x = self.observer(self.obs)
+        x = self.observer(self.obs, self.seg)
         t1 = time.perf_counter()
         out = run_search(net, x, self.cfg, evaluation=False, gen=gen)
         t2 = time.perf_counter()
@@ -373,7 +415,8 @@ class SelfPlay:
                 replay.add_episode(ep, terminated)
                 finished.append((ret, success))
                 self.episodes[i], self.final[i], self.returns[i] = self._new_episode(), None, 0.0
-                self.obs[i] = env.reset()[0]
+                self.obs[i], info = env.reset()
+                self.seg[i] = info["segmentation"]
                 reset_ids.append(i)
                 continue
             obs, r, term, trunc, info = env.step(env_action(out, i))
@@ -384,7 +427,7 @@ class SelfPlay:
             ep["policy"].append(out.action_weights[i].cpu())
             ep["candidates"].append(out.candidates[i].cpu() if out.candidates is not None else torch.zeros(0))
             ep["root_value"].append(float(out.search_value[i]))
-            self.obs[i] = obs
+            self.obs[i], self.seg[i] = obs, info["segmentation"]
             if term or trunc:
                 self.final[i] = (bool(term), float(self.returns[i]), bool(info.get("is_success", False)))
         if reset_ids:
@@ -403,21 +446,23 @@ def evaluate(net, cfg: Config, observer: Observer, envs, gen) -> tuple[float, fl
     observer.reset()
     E, n = len(envs), cfg.eval_episodes
     started = min(E, n)
-    obs = np.stack([envs[i].reset(seed=10_000 + i)[0] for i in range(started)])
+    first = [envs[i].reset(seed=10_000 + i) for i in range(started)]
+    obs, seg = np.stack([o for o, _ in first]), np.stack([info["segmentation"] for _, info in first])
     active, returns, results = list(range(started)), np.zeros(started), []
     while active:
-        x = observer(obs)
+        x = observer(obs, seg)
         out = run_search(net, x, cfg, evaluation=True, gen=gen)
         reset_ids = []
         for i in list(active):
             o, r, term, trunc, info = envs[i].step(env_action(out, i))
             returns[i] += r
-            obs[i] = o
+            obs[i], seg[i] = o, info["segmentation"]
             if term or trunc:
                 results.append((bool(info.get("is_success", False)), returns[i]))
                 returns[i] = 0.0
                 if started < n:
-                    obs[i] = envs[i].reset(seed=10_000 + started)[0]
+                    obs[i], info = envs[i].reset(seed=10_000 + started)
+                    seg[i] = info["segmentation"]
                     started += 1
                     reset_ids.append(i)
                 else:
@@ -471,7 +516,7 @@ def train(cfg: Config) -> dict:
     eval_envs = make_envs(cfg, min(cfg.eval_episodes, 8))
     eval_observer = Observer(cfg, device)  # its own slot state, loaded once for every evaluation
     net = gnn.make_net(net_config(cfg, play.envs[0], play.observer)).to(device)
-    obs_shape = play.observer(play.obs[:1]).shape[1:]
+    obs_shape = play.observer(play.obs[:1], play.seg[:1]).shape[1:]
     play.observer.reset()
     c = net.config
     act_shape, act_dtype = ((c.action_dim,), torch.float32) if c.continuous else ((), torch.long)
