@@ -249,7 +249,11 @@ class DinosaurConfig:
     decoder_layers: int = 3
     """decoder MLP layers (paper 4)"""
     backbone: str = "patch_ae"
-    """'patch_ae' = our own conv patch autoencoder pretrained on the env's frames (NOT DINO), or 'timm:<model name>'"""
+    """'patch_ae' = our own conv patch autoencoder pretrained on the env's frames (NOT DINO); 'pixels' = the image's
+    own patch_size x patch_size pixel patches (NOT DINO: the decoder reconstructs pixels, and a small trainable
+    CNN with learned positions feeds Slot Attention); or 'timm:<model name>'"""
+    patch_size: int = 2
+    """pixel patch side for backbone 'pixels' (2: 32x32 masks at 64 px)"""
     backbone_weights: str = ""
     """local weights file for a timm backbone (e.g. DINO ViT-S/8); timm is imported only then"""
     feature_dim: int = 64
@@ -267,6 +271,17 @@ class PatchAutoencoder(nn.Module):
 
     def forward(self, image):                                                  # [B, 3, H, W] -> [B, N, F]
         return self.encoder(image).flatten(2).transpose(1, 2)
+
+
+class PixelPatches(nn.Module):
+    """Stand-in backbone (NOT DINO): the image's own non-overlapping p x p pixel patches as features."""
+
+    def __init__(self, patch: int):
+        super().__init__()
+        self.patch = patch
+
+    def forward(self, image):                                                  # [B, 3, H, W] -> [B, N, 3 p^2]
+        return F.unfold(image, self.patch, stride=self.patch).transpose(1, 2)
 
 
 class TimmBackbone(nn.Module):
@@ -295,14 +310,24 @@ class DINOSAUR(nn.Module):
     def __init__(self, cfg: DinosaurConfig):
         super().__init__()
         self.cfg = cfg
-        self.backbone = (PatchAutoencoder(cfg.feature_dim) if cfg.backbone == "patch_ae"
-                         else TimmBackbone(cfg.backbone.removeprefix("timm:"), cfg.backbone_weights))
+        if cfg.backbone == "patch_ae":
+            self.backbone = PatchAutoencoder(cfg.feature_dim)
+        elif cfg.backbone == "pixels":
+            self.backbone = PixelPatches(cfg.patch_size)
+        elif cfg.backbone.startswith("timm:"):
+            self.backbone = TimmBackbone(cfg.backbone.removeprefix("timm:"), cfg.backbone_weights)
+        else:
+            raise ValueError(f"DinosaurConfig.backbone must be 'patch_ae', 'pixels' or 'timm:<name>', got {cfg.backbone!r}")
         self.backbone.requires_grad_(False)                                    # frozen features are the target
         with torch.no_grad():
             n, fdim = self.backbone(torch.zeros(1, 3, cfg.image_size, cfg.image_size)).shape[1:]
         self.feature_dim = fdim
         self.input_mlp = nn.Sequential(nn.LayerNorm(fdim), nn.Linear(fdim, cfg.slot_dim), nn.ReLU(),
                                        nn.Linear(cfg.slot_dim, cfg.slot_dim))
+        if cfg.backbone == "pixels":  # raw pixels know neither position nor context: a CNN + positions instead
+            p, d = cfg.patch_size, cfg.slot_dim
+            self.pixel_encoder = nn.Sequential(conv_block(3, 64, 5, 1, 2), conv_block(64, 64, 3, p, 1), nn.Conv2d(64, d, 1))
+            self.input_pos = nn.Parameter(torch.randn(1, n, d) * 0.02)
         self.slot_attention = SlotAttention(cfg.slot_dim, cfg.num_slots, cfg.slot_dim, cfg.mlp_dim, cfg.iters)
         self.dec_pos = nn.Parameter(torch.randn(1, 1, n, cfg.slot_dim) * 0.02)
         layers, d = [], cfg.slot_dim
@@ -321,13 +346,18 @@ class DINOSAUR(nn.Module):
         alpha = out[..., -1].softmax(dim=1)                                    # [B, K, N]
         return (alpha.unsqueeze(-1) * out[..., :-1]).sum(1), alpha             # [B, N, F], [B, K, N]
 
+    def slot_inputs(self, image, features):
+        if self.cfg.backbone == "pixels":
+            return self.pixel_encoder(image).flatten(2).transpose(1, 2) + self.input_pos   # [B, N, D]
+        return self.input_mlp(features)
+
     def encode(self, image, slots=None):
-        slots, _ = self.slot_attention(self.input_mlp(self.features(image)), slots)
+        slots, _ = self.slot_attention(self.slot_inputs(image, self.features(image)), slots)
         return slots, self.decode(slots)[1]
 
     def forward(self, image, tau: float = 1.0) -> dict:
         target = self.features(image)
-        slots, _ = self.slot_attention(self.input_mlp(target), None)
+        slots, _ = self.slot_attention(self.slot_inputs(image, target), None)
         recon, alpha = self.decode(slots)
         mse = F.mse_loss(recon, target)
         return {"loss": mse, "mse": mse, "slots": slots, "masks": alpha}
@@ -480,6 +510,12 @@ class PretrainArgs:
     """SLATE dVAE vocabulary (paper 4096)"""
     encoder: str = "tokens"
     """SLATE Slot Attention input: 'tokens' or 'cnn' (see SlateConfig.encoder)"""
+    backbone: str = "patch_ae"
+    """DINOSAUR backbone: 'patch_ae', 'pixels' or 'timm:<name>' (see DinosaurConfig.backbone)"""
+    backbone_weights: str = ""
+    """DINOSAUR: local weights file for a timm backbone"""
+    patch_size: int = 2
+    """DINOSAUR backbone 'pixels': patch side"""
     init_from: str = ""
     """warm start: copy every weight whose name and shape match from this checkpoint (e.g. a 'tokens' run's
     dVAE and decoder into a 'cnn' run); the step count starts at 0"""
@@ -540,7 +576,8 @@ def build_model(args: PretrainArgs, image_size: int) -> nn.Module:
     if args.model == "slate":
         return SLATE(SlateConfig(image_size=image_size, vocab_size=args.vocab_size, num_slots=k, slot_dim=args.slot_dim,
                                  encoder=args.encoder))
-    return DINOSAUR(DinosaurConfig(image_size=image_size, num_slots=k, slot_dim=args.slot_dim))
+    return DINOSAUR(DinosaurConfig(image_size=image_size, num_slots=k, slot_dim=args.slot_dim, backbone=args.backbone,
+                                   backbone_weights=args.backbone_weights, patch_size=args.patch_size))
 
 
 def cosine(step: int, total: int, start: float, end: float) -> float:
@@ -600,6 +637,7 @@ def pretrain(args: PretrainArgs) -> str:
         print(f"warm start from {args.init_from}: copied {warm_start(model, args.init_from)} tensors")
     out = args.out or os.path.join("data", "slots", f"{args.env}_{args.model}.pt")
     log_path = out.removesuffix(".pt") + ".csv"
+    os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     start = time.time()
     gen = torch.Generator().manual_seed(args.seed)
     batch = lambda: to_image(train_frames[torch.randint(len(train_frames), (args.batch_size,), generator=gen)]).to(device)
@@ -616,7 +654,7 @@ def pretrain(args: PretrainArgs) -> str:
     groups = {"dvae": [], "encoder": [], "decoder": []}
     for name, p in model.named_parameters():
         if p.requires_grad:
-            key = "dvae" if name.startswith("dvae") else "encoder" if name.startswith(("slot_attention", "input_mlp", "cnn")) else "decoder"
+            key = "dvae" if name.startswith("dvae") else "encoder" if name.startswith(("slot_attention", "input_mlp", "cnn", "pixel_encoder", "input_pos")) else "decoder"
             groups[key].append(p)
     base = {"dvae": args.lr_dvae, "encoder": args.lr_encoder, "decoder": args.lr_decoder}
     opt = torch.optim.Adam([{"params": v, "lr": base[k], "name": k} for k, v in groups.items() if v])

@@ -53,7 +53,13 @@ def test_output_shapes(data):
         SLATE(dataclasses.replace(TINY_SLATE, encoder="resnet"))
     out = DINOSAUR(TINY_DINO)(x)
     assert out["slots"].shape == (5, 4, 16) and out["masks"].shape == (5, 4, 64) and out["loss"].ndim == 0
-    for model in (SLATE(TINY_SLATE), DINOSAUR(TINY_DINO)):
+    pixels = DINOSAUR(dataclasses.replace(TINY_DINO, backbone="pixels", patch_size=2))   # reconstructs 2x2 pixel patches
+    out = pixels(x)
+    assert out["masks"].shape == (5, 4, 256) and pixels.features(x).shape == (5, 256, 12)
+    torch.testing.assert_close(pixels.features(x)[:, 0, :4], x[:, 0, 0:2, 0:2].flatten(1))  # patch 0, red channel
+    with pytest.raises(ValueError, match="backbone must be"):
+        DINOSAUR(dataclasses.replace(TINY_DINO, backbone="resnet"))
+    for model in (SLATE(TINY_SLATE), DINOSAUR(TINY_DINO), pixels):
         ex = SlotsExtractor(model, device="cpu")
         assert (ex.num_slots, ex.slot_dim) == (4, 16)
         assert ex.step(data["frames"][:5]).shape == (5, 4, 16)

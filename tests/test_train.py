@@ -130,3 +130,27 @@ def test_scale_grad_halves_the_gradient_only():
     y = train.scale_grad(x, 0.5)
     y.sum().backward()
     assert torch.equal(y, torch.ones(3)) and torch.allclose(x.grad, torch.full((3,), 0.5))
+
+
+def test_oracle_slots_read_the_masks():
+    seg = torch.zeros(1, 8, 8, dtype=torch.uint8)
+    seg[0, 0:2, 4:8] = 1                      # object 1: rows 0-1, cols 4-7; object 2 absent
+    obs = torch.zeros(1, 8, 8, 3, dtype=torch.uint8)
+    obs[0, 0:2, 4:8] = torch.tensor([255, 0, 51], dtype=torch.uint8)
+    s = train.oracle_slots(obs.numpy(), seg.numpy(), 2)
+    assert s.shape == (1, 2, 11)
+    grid = torch.linspace(-1, 1, 8)
+    present, cy, cx, y0, y1, x0, x1, size = s[0, 0, :8]
+    assert present == 1 and torch.isclose(cy, grid[:2].mean()) and torch.isclose(cx, grid[4:].mean())
+    assert (y0, y1, x0, x1) == (grid[0], grid[1], grid[4], grid[7])
+    assert torch.isclose(size, torch.tensor(8 / 64).sqrt())
+    torch.testing.assert_close(s[0, 0, 8:], torch.tensor([1.0, 0.0, 0.2]))
+    assert torch.equal(s[0, 1], torch.zeros(11))   # an absent object is all zeros
+
+
+def test_oracle_slots_need_objectzero(tmp_path):
+    with pytest.raises(ValueError, match="--slots oracle needs --agent objectzero"):
+        train.parse_config(["--slots", "oracle", "--agent", "ez-v2", "--run-dir", str(tmp_path)])
+    cfg = train.parse_config(["--env", "Shapes2D", "--slots", "oracle", "--run-dir", str(tmp_path)])
+    obs = train.Observer(cfg, torch.device("cpu"))
+    assert (obs.num_slots, obs.slot_dim) == (train.ORACLE_OBJECTS["Shapes2D"], 11)
