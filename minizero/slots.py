@@ -251,7 +251,7 @@ class DinosaurConfig:
     backbone: str = "patch_ae"
     """'patch_ae' = our own conv patch autoencoder pretrained on the env's frames (NOT DINO); 'pixels' = the image's
     own patch_size x patch_size pixel patches (NOT DINO: the decoder reconstructs pixels, and a small trainable
-    CNN with learned positions feeds Slot Attention); or 'timm:<model name>'"""
+    CNN plus a soft position embedding feeds Slot Attention); or 'timm:<model name>'"""
     patch_size: int = 2
     """pixel patch side for backbone 'pixels' (2: 32x32 masks at 64 px)"""
     backbone_weights: str = ""
@@ -327,7 +327,11 @@ class DINOSAUR(nn.Module):
         if cfg.backbone == "pixels":  # raw pixels know neither position nor context: a CNN + positions instead
             p, d = cfg.patch_size, cfg.slot_dim
             self.pixel_encoder = nn.Sequential(conv_block(3, 64, 5, 1, 2), conv_block(64, 64, 3, p, 1), nn.Conv2d(64, d, 1))
-            self.input_pos = nn.Parameter(torch.randn(1, n, d) * 0.02)
+            # Slot Attention's soft position embedding: a linear map of (y, x, 1 - y, 1 - x), for encoder and decoder
+            side = torch.linspace(0, 1, cfg.image_size // p)
+            y, x = torch.meshgrid(side, side, indexing="ij")
+            self.register_buffer("grid", torch.stack([y, x, 1 - y, 1 - x], -1).reshape(1, n, 4), persistent=False)
+            self.input_pos, self.output_pos = nn.Linear(4, d), nn.Linear(4, d)
         self.slot_attention = SlotAttention(cfg.slot_dim, cfg.num_slots, cfg.slot_dim, cfg.mlp_dim, cfg.iters)
         self.dec_pos = nn.Parameter(torch.randn(1, 1, n, cfg.slot_dim) * 0.02)
         layers, d = [], cfg.slot_dim
@@ -342,13 +346,14 @@ class DINOSAUR(nn.Module):
 
     def decode(self, slots):
         """Broadcast each slot to every patch; alpha softmaxed over slots mixes the per-slot feature predictions."""
-        out = self.decoder(slots.unsqueeze(2) + self.dec_pos)                  # [B, K, N, F + 1]
+        pos = self.output_pos(self.grid).unsqueeze(1) if self.cfg.backbone == "pixels" else self.dec_pos
+        out = self.decoder(slots.unsqueeze(2) + pos)                           # [B, K, N, F + 1]
         alpha = out[..., -1].softmax(dim=1)                                    # [B, K, N]
         return (alpha.unsqueeze(-1) * out[..., :-1]).sum(1), alpha             # [B, N, F], [B, K, N]
 
     def slot_inputs(self, image, features):
         if self.cfg.backbone == "pixels":
-            return self.pixel_encoder(image).flatten(2).transpose(1, 2) + self.input_pos   # [B, N, D]
+            return self.pixel_encoder(image).flatten(2).transpose(1, 2) + self.input_pos(self.grid)   # [B, N, D]
         return self.input_mlp(features)
 
     def encode(self, image, slots=None):

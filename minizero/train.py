@@ -99,6 +99,10 @@ class Config:
     """Importance-weight exponent (weights clipped to [0.1, 1])."""
     value_max: float = 299.0
     """Value support: 51 bins over h(-value_max)..h(value_max) (EZ-V2 DMC: 299)."""
+    zero_init_heads: bool = True
+    """Zero the last layer of the reward, policy and value heads (EZ-V2). A zero head passes no gradient to its
+    GNN until its own weights grow: on ObjectReaching oracle slots a zero-init value head took ~300 Adam steps
+    to leave a constant even on a clean supervised target, ~100 without it (data/results/README.md)."""
     wide_scale: float = 3.0
     """Continuous: sigma multiplier of the wide root candidates (EZ-V2 std_magnification: 3)."""
     w_reward: float = 1.0
@@ -244,7 +248,7 @@ def net_config(cfg: Config, env, observer: Observer) -> gnn.NetConfig:
         kw.update(image_size=env.observation_space.shape[0])
     value_support = gnn.Support(-cfg.value_max, cfg.value_max, 51)
     return gnn.NetConfig(arch="objectzero" if cfg.agent == "objectzero" else "monolithic",
-                         value_support=value_support, **kw)
+                         value_support=value_support, zero_init_heads=cfg.zero_init_heads, **kw)
 
 
 def run_search(net, x: torch.Tensor, cfg: Config, evaluation: bool, gen: torch.Generator) -> mcts.SearchOutput:
