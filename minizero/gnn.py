@@ -160,6 +160,10 @@ class NetConfig:
     zero_init_value: bool = True
     """zero the value output also for continuous actions (EZ-V2 does not; with returns <= 1 an untrained
     value head started at v = 20.8 on an ObjectReaching observation, and early TD targets inherit it)"""
+    reward_from: str = "next"
+    """ObjectZero: 'next' = reward GNN on the predicted next slots (paper, EZ-V2) or 'transition' = reward GNN on
+    the current slots with the action on every node and edge (MuZero's g(s, a)), for rewards the next state
+    alone does not show: a Shapes2D bump leaves every object where it was"""
     num_slots: int = 6
     """ObjectZero: slots K per state (paper: 10)"""
     slot_dim: int = 64
@@ -197,6 +201,10 @@ class NetConfig:
                              f"got num_actions={self.num_actions}, action_dim={self.action_dim}")
         if self.arch not in ("objectzero", "monolithic"):
             raise ValueError(f"NetConfig.arch must be 'objectzero' or 'monolithic', got {self.arch!r}")
+        if self.reward_from not in ("next", "transition"):
+            raise ValueError(f"NetConfig.reward_from must be 'next' or 'transition', got {self.reward_from!r}")
+        if self.reward_from == "transition" and self.arch != "objectzero":
+            raise ValueError("NetConfig.reward_from='transition' is implemented for arch='objectzero' only")
         if self.edges not in ("full", "knn"):
             raise ValueError(f"NetConfig.edges must be 'full' or 'knn', got {self.edges!r}")
 
@@ -272,7 +280,7 @@ class _ZeroNet(nn.Module):
     def recurrent_inference(self, state: torch.Tensor, action: torch.Tensor) -> NetOutput:
         """One model step: next state, reward predicted from it (EZ-V2), then its value and policy."""
         next_state = self.dynamics(state, action)
-        reward_logits = self.predict_reward(next_state)
+        reward_logits = self.predict_reward(next_state, state, action)
         value_logits, policy = self.predict(next_state)
         return NetOutput(next_state, support_to_scalar(value_logits, self.config.value_support), value_logits,
                          support_to_scalar(reward_logits, self.config.reward_support), reward_logits, policy)
@@ -338,16 +346,16 @@ class GNN(nn.Module):
 class GNNHead(nn.Module):
     """Invariant head (eq. 5, OZ-fork OCSupportNetwork): GNN, ReLU, sum over slots, Linear."""
 
-    def __init__(self, slot_dim, hidden, out_dim, edges="full", knn_k=4, zero_init=True):
+    def __init__(self, slot_dim, hidden, out_dim, edges="full", knn_k=4, zero_init=True, action_dim=0):
         super().__init__()
-        self.gnn = GNN(slot_dim, hidden, slot_dim, edges=edges, knn_k=knn_k)  # node out = D (OZ-fork)
+        self.gnn = GNN(slot_dim, hidden, slot_dim, action_dim, edges=edges, knn_k=knn_k)  # node out = D (OZ-fork)
         self.out = nn.Linear(slot_dim, out_dim)  # the paper's "MLP" is one Linear in OZ-fork
         if zero_init:
             nn.init.zeros_(self.out.weight)
             nn.init.zeros_(self.out.bias)
 
-    def forward(self, slots):  # [B, K, D] -> [B, out_dim]
-        return self.out(F.relu(self.gnn(slots)).sum(dim=1))
+    def forward(self, slots, action=None):  # [B, K, D] (and [B, A]) -> [B, out_dim]
+        return self.out(F.relu(self.gnn(slots, action)).sum(dim=1))
 
 
 class ObjectZeroNet(_ZeroNet):
@@ -358,7 +366,8 @@ class ObjectZeroNet(_ZeroNet):
         self.config = c = config
         kw = dict(edges=c.edges, knn_k=c.knn_k)
         self.dynamics_gnn = GNN(c.slot_dim, c.hidden, c.slot_dim, action_dim=c.action_size, **kw)
-        self.reward_head = GNNHead(c.slot_dim, c.hidden, c.reward_support.num_bins, zero_init=c.zero_init_heads, **kw)
+        self.reward_head = GNNHead(c.slot_dim, c.hidden, c.reward_support.num_bins, zero_init=c.zero_init_heads,
+                                   action_dim=c.action_size if c.reward_from == "transition" else 0, **kw)
         # EZ-V2 zero-inits the value output only for discrete actions; zero_init_value extends it to continuous
         self.value_head = GNNHead(c.slot_dim, c.hidden, c.value_support.num_bins,
                                   zero_init=c.zero_init_heads and (c.zero_init_value or not c.continuous), **kw)
@@ -386,8 +395,11 @@ class ObjectZeroNet(_ZeroNet):
         """Eq. 5: value logits [B, S_v] and policy (logits [B, A] or (mu, sigma)) of a slot state."""
         return self.value_head(state), self._policy(self.policy_head(state))
 
-    def predict_reward(self, next_state: torch.Tensor) -> torch.Tensor:
-        """Reward logits [B, S_r] of the transition that led to next_state (EZ-V2: r from s_{t+1})."""
+    def predict_reward(self, next_state: torch.Tensor, state=None, action=None) -> torch.Tensor:
+        """Reward logits [B, S_r] of the transition state --action--> next_state: from next_state (EZ-V2) or, with
+        reward_from='transition', from (state, action)."""
+        if self.config.reward_from == "transition":
+            return self.reward_head(state, self.encode_action(action))
         return self.reward_head(next_state)
 
     def consistency_loss(self, pred_state: torch.Tensor, target_state: torch.Tensor) -> torch.Tensor:
@@ -497,7 +509,7 @@ class MonolithicNet(_ZeroNet):
         x = self.pred_block(state)
         return self.value_head(x), self._policy(self.policy_head(x))
 
-    def predict_reward(self, next_state: torch.Tensor) -> torch.Tensor:
+    def predict_reward(self, next_state: torch.Tensor, state=None, action=None) -> torch.Tensor:
         return self.reward_head(next_state)
 
     def consistency_loss(self, pred_state: torch.Tensor, target_state: torch.Tensor) -> torch.Tensor:

@@ -103,6 +103,10 @@ class Config:
     """Zero the last layer of the reward, policy and value heads (EZ-V2). A zero head passes no gradient to its
     GNN until its own weights grow: on ObjectReaching oracle slots a zero-init value head took ~300 Adam steps
     to leave a constant even on a clean supervised target, ~100 without it (data/results/README.md)."""
+    reward_from: str = ""
+    """ObjectZero reward GNN input: next (the paper: predicted next slots) | transition (current slots + action,
+    MuZero's g(s, a)); '' = transition for Shapes2D, whose bump and goal rewards the next state does not show,
+    next otherwise."""
     wide_scale: float = 3.0
     """Continuous: sigma multiplier of the wide root candidates (EZ-V2 std_magnification: 3)."""
     w_reward: float = 1.0
@@ -165,6 +169,8 @@ def validate(cfg: Config) -> Config:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
     if cfg.num_candidates < 2 and cfg.num_simulations > 1:
         raise ValueError("--num-candidates must be >= 2 for a search with several simulations")
+    if not cfg.reward_from:
+        cfg.reward_from = "transition" if cfg.env == "Shapes2D" and cfg.agent == "objectzero" else "next"
     if not cfg.run_dir:
         cfg.run_dir = os.path.join("runs", f"{cfg.env}_{cfg.agent}_s{cfg.seed}")
     if cfg.slots not in ("learned", "oracle"):
@@ -248,7 +254,8 @@ def net_config(cfg: Config, env, observer: Observer) -> gnn.NetConfig:
         kw.update(image_size=env.observation_space.shape[0])
     value_support = gnn.Support(-cfg.value_max, cfg.value_max, 51)
     return gnn.NetConfig(arch="objectzero" if cfg.agent == "objectzero" else "monolithic",
-                         value_support=value_support, zero_init_heads=cfg.zero_init_heads, **kw)
+                         value_support=value_support, zero_init_heads=cfg.zero_init_heads, reward_from=cfg.reward_from,
+                         **kw)
 
 
 def run_search(net, x: torch.Tensor, cfg: Config, evaluation: bool, gen: torch.Generator) -> mcts.SearchOutput:

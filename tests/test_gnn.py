@@ -59,12 +59,13 @@ def test_objectzero_shapes(B, K, continuous):
     check_output(step, cfg, B, (K, D), root=False)
 
 
+@pytest.mark.parametrize("reward_from", ["next", "transition"])
 @pytest.mark.parametrize("edges", ["full", "knn"])
 @pytest.mark.parametrize("continuous", [False, True])
-def test_permutation_symmetries(edges, continuous):
+def test_permutation_symmetries(edges, continuous, reward_from):
     torch.manual_seed(1)
     K, B = 6, 4
-    cfg = oz_config(K, continuous, edges=edges, knn_k=2)
+    cfg = oz_config(K, continuous, edges=edges, knn_k=2, reward_from=reward_from)
     net = ObjectZeroNet(cfg)
     slots, action = torch.randn(B, K, D), random_action(cfg, B)
     perm = torch.randperm(K)
@@ -89,6 +90,23 @@ def test_dynamics_uses_action(K, continuous):
     a0 = torch.zeros(3, cfg.action_dim) if continuous else torch.zeros(3, dtype=torch.long)
     a1 = torch.full((3, cfg.action_dim), 0.7) if continuous else torch.full((3,), 4, dtype=torch.long)
     assert (net.dynamics(slots, a0) - net.dynamics(slots, a1)).abs().max() > 1e-3
+
+
+def test_transition_reward_reads_state_and_action_not_next_state():
+    torch.manual_seed(3)
+    K = 4
+    net = ObjectZeroNet(oz_config(K, reward_from="transition"))
+    slots, a0, a1 = torch.randn(3, K, D), torch.zeros(3, dtype=torch.long), torch.full((3,), 4, dtype=torch.long)
+    r0 = net.predict_reward(torch.randn(3, K, D), slots, a0)
+    torch.testing.assert_close(r0, net.predict_reward(torch.randn(3, K, D), slots, a0))  # next state unused
+    assert (r0 - net.predict_reward(None, slots, a1)).abs().max() > 1e-3                 # the action is used
+    nxt = ObjectZeroNet(oz_config(K))                                                    # the paper's: r from s'
+    s1 = torch.randn(3, K, D)
+    torch.testing.assert_close(nxt.predict_reward(s1, slots, a0), nxt.predict_reward(s1, slots, a1))
+    with pytest.raises(ValueError, match="reward_from"):
+        NetConfig(num_actions=5, reward_from="action")
+    with pytest.raises(ValueError, match="arch='objectzero' only"):
+        NetConfig(num_actions=5, arch="monolithic", reward_from="transition")
 
 
 def naive_gnn(gnn: GNN, slots, action):
