@@ -41,7 +41,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from minizero.common import pick_device
+from minizero.common import configure_cpu, pick_device
 from minizero.train import make_envs, write_csv  # the same env options and CSV format as ObjectZero's runs
 
 try:
@@ -280,8 +280,7 @@ def train(cfg: Config) -> dict:
     from minizero.slots import load_checkpoint
 
     device = pick_device(cfg.device)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    configure_cpu(cfg.threads)
     model_slots, _ = load_checkpoint(cfg.slots_checkpoint, device=str(device))  # frozen; shared by every env
     vec_env = DummyVecEnv([lambda e=e: Monitor(e) for e in make_slot_envs(cfg, cfg.num_envs, model_slots, str(device))])
     eval_envs = make_slot_envs(cfg, min(cfg.eval_episodes, 8), model_slots, str(device))

@@ -1,4 +1,4 @@
-"""Plumbing shared by every module: device choice and atomic file writes (one helper each, STYLE.md 9)."""
+"""Plumbing shared by every module: device choice, CPU settings and atomic file writes (one helper each, STYLE.md 9)."""
 from __future__ import annotations
 
 import os
@@ -9,6 +9,18 @@ import torch
 def pick_device(device: str = "auto") -> torch.device:
     """'auto' = CUDA when present, else CPU; anything else is passed to torch.device."""
     return torch.device("cuda" if torch.cuda.is_available() else "cpu") if device == "auto" else torch.device(device)
+
+
+def configure_cpu(threads: int = 0) -> None:
+    """torch CPU threads (0 = torch's default) and flush-to-zero for denormal floats.
+
+    Adam with weight decay shrinks weights that get no gradient (dead ReLU units) towards zero through the
+    denormal range, where CPU float maths is many times slower. A 15k-step ObjectReaching checkpoint held 8.5k
+    such weights, and an update took 1.62 s with them against 0.25 s flushed (data/results/README.md).
+    """
+    if threads:
+        torch.set_num_threads(threads)
+    torch.set_flush_denormal(True)
 
 
 def atomic_torch_save(obj, path: str) -> None:

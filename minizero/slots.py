@@ -31,7 +31,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from minizero.common import atomic_torch_save, atomic_write_text, pick_device
+from minizero.common import atomic_torch_save, atomic_write_text, configure_cpu, pick_device
 
 CHECKPOINT_FORMAT = "minizero.slots/1"
 # K = objects + background; the robot counts as an object (CONVENTIONS: envs.py segmentation).
@@ -623,8 +623,7 @@ def warm_start(model: nn.Module, path: str) -> int:
 def pretrain(args: PretrainArgs) -> str:
     from tqdm import tqdm
     torch.manual_seed(args.seed)
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    configure_cpu(args.threads)
     device = pick_device(args.device)
     data = load_frames(args.env, args.frames, args.seed, args.frames_path)
     episodes = data["episode"]
@@ -776,7 +775,7 @@ def evaluate(args: EvaluateArgs) -> dict:
     figure = args.figure or args.checkpoint.removesuffix(".pt") + "_attention.png"
     attention_figure(figure, data["frames"][pick], masks.cpu(), f"{env} {os.path.basename(args.checkpoint)}: "
                      f"FG-ARI {metrics['fg_ari']:.3f}")
-    print(f"| checkpoint | held-out frames | FG-ARI | mBO | consistency (pre-init) | consistency (fresh) |")
+    print("| checkpoint | held-out frames | FG-ARI | mBO | consistency (pre-init) | consistency (fresh) |")
     print(f"| {args.checkpoint} | {len(data['frames'])} | {metrics['fg_ari']:.3f} | {metrics['mbo']:.3f} | "
           f"{metrics['consistency_preinit']:.3f} | {metrics['consistency_fresh']:.3f} |")
     print(f"figure: {figure}")

@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 
 from minizero import gnn, mcts, targets
-from minizero.common import atomic_torch_save, atomic_write_text, pick_device
+from minizero.common import atomic_torch_save, atomic_write_text, configure_cpu, pick_device
 from minizero.envs import make_env
 
 
@@ -513,8 +513,7 @@ def load_checkpoint(path: str) -> dict:
 
 def train(cfg: Config) -> dict:
     device = pick_device(cfg.device)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    configure_cpu(cfg.threads)
     ckpt_path, csv_path = os.path.join(cfg.run_dir, "checkpoint.pt"), os.path.join(cfg.run_dir, "progress.csv")
     random.seed(cfg.seed), np.random.seed(cfg.seed), torch.manual_seed(cfg.seed)
     gen = torch.Generator(device=device).manual_seed(cfg.seed)

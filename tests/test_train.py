@@ -154,3 +154,10 @@ def test_oracle_slots_need_objectzero(tmp_path):
     cfg = train.parse_config(["--env", "Shapes2D", "--slots", "oracle", "--run-dir", str(tmp_path)])
     obs = train.Observer(cfg, torch.device("cpu"))
     assert (obs.num_slots, obs.slot_dim) == (train.ORACLE_OBJECTS["Shapes2D"], 11)
+
+
+def test_configure_cpu_flushes_denormals():
+    from minizero.common import configure_cpu
+    configure_cpu(0)
+    assert torch.tensor([1e-40]).item() == 0.0       # a float32 denormal becomes zero on entry
+    assert torch.tensor([1e-30]).item() != 0.0       # normal small floats are kept
