@@ -15,8 +15,8 @@ def configure_cpu(threads: int = 0) -> None:
     """torch CPU threads (0 = torch's default) and flush-to-zero for denormal floats.
 
     Adam with weight decay shrinks weights that get no gradient (dead ReLU units) towards zero through the
-    denormal range, where CPU float maths is many times slower. A 15k-step ObjectReaching checkpoint held 8.5k
-    such weights, and an update took 1.62 s with them against 0.25 s flushed (data/results/README.md).
+    denormal range, where CPU float maths is many times slower. A 17.5k-step ObjectReaching checkpoint held 4.5k
+    such weights, and an update took 1.82 s with them against 0.20 s flushed (benchmarks/bench_denormals.py).
     """
     if threads:
         torch.set_num_threads(threads)
