@@ -171,6 +171,10 @@ def validate(cfg: Config) -> Config:
         raise ValueError("--num-candidates must be >= 2 for a search with several simulations")
     if not cfg.reward_from:
         cfg.reward_from = "transition" if cfg.env == "Shapes2D" and cfg.agent == "objectzero" else "next"
+    if cfg.reward_from not in ("next", "transition"):
+        raise ValueError(f"--reward-from {cfg.reward_from!r} is not known; choose next or transition")
+    if cfg.reward_from == "transition" and cfg.agent != "objectzero":
+        raise ValueError("--reward-from transition needs --agent objectzero (the EZ-V2 net reads r from s')")
     if not cfg.run_dir:
         cfg.run_dir = os.path.join("runs", f"{cfg.env}_{cfg.agent}_s{cfg.seed}")
     if cfg.slots not in ("learned", "oracle"):

@@ -151,7 +151,13 @@ def test_oracle_slots_read_the_masks():
 def test_oracle_slots_need_objectzero(tmp_path):
     with pytest.raises(ValueError, match="--slots oracle needs --agent objectzero"):
         train.parse_config(["--slots", "oracle", "--agent", "ez-v2", "--run-dir", str(tmp_path)])
+    with pytest.raises(ValueError, match="--reward-from 'action' is not known"):
+        train.parse_config(["--reward-from", "action", "--run-dir", str(tmp_path)])
+    with pytest.raises(ValueError, match="--reward-from transition needs --agent objectzero"):
+        train.parse_config(["--reward-from", "transition", "--agent", "ez-v2", "--run-dir", str(tmp_path)])
+    assert train.parse_config(["--env", "Shapes2D", "--agent", "ez-v2", "--run-dir", str(tmp_path)]).reward_from == "next"
     cfg = train.parse_config(["--env", "Shapes2D", "--slots", "oracle", "--run-dir", str(tmp_path)])
+    assert cfg.reward_from == "transition"
     obs = train.Observer(cfg, torch.device("cpu"))
     assert (obs.num_slots, obs.slot_dim) == (train.ORACLE_OBJECTS["Shapes2D"], 11)
 
