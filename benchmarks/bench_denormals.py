@@ -12,7 +12,7 @@ import time
 
 import torch
 
-from minizero import gnn, targets, train
+from minizero import gnn, train
 
 
 def main(path: str, updates: int = 5):
@@ -21,12 +21,7 @@ def main(path: str, updates: int = 5):
     cfg, device = train.Config(**ck["config"]), torch.device("cpu")
     net, target_net = gnn.make_net(ck["net_config"]), gnn.make_net(ck["net_config"])
     net.load_state_dict(ck["net"]), target_net.load_state_dict(ck["target_net"])
-    c = net.config
-    M = cfg.num_candidates if c.continuous else c.num_actions
-    act_shape, act_dtype = ((c.action_dim,), torch.float32) if c.continuous else ((), torch.long)
-    obs = ck["replay"]["obs"]
-    replay = targets.Replay(tuple(obs.shape[1:]), obs.dtype, act_shape, act_dtype, M,
-                            (M, c.action_dim) if c.continuous else (0,))
+    replay = train.make_replay(cfg, net.config, ck["replay"]["obs"].shape[1:])
     replay.load_state_dict(ck["replay"])
     opt = train.make_optimizer(net, cfg)
     opt.load_state_dict(ck["optimizer"])

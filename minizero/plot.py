@@ -14,7 +14,7 @@ train.py's progress.csv format: env_steps, success_rate, mean_return, ...), e.g.
 Run:
     python minizero/plot.py --results data/results --out data/fig2.png
 In code: `figure2(load_results("data/results"), "data/fig2.png")`; attention maps of a slots checkpoint:
-`attention_maps("data/slots/ObjectReaching_slate.pt", frames, "maps.png")` (drawn by slots.attention_figure).
+`attention_maps("data/slots/ObjectReaching_slate.pt", frames, "maps.png")` (drawn by pretrain_slots.attention_figure).
 """
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from minizero.slots import attention_figure  # Fig. 3/4 figure: one helper, kept beside the slot models
+from minizero.pretrain_slots import attention_figure  # Fig. 3/4 figure: one helper, beside `evaluate`
 
 # Known names first, in the paper's legend order; anything else follows alphabetically.
 ENV_ORDER = ["ObjectReaching", "BlockLifting", "Shapes2D"]

@@ -12,26 +12,20 @@ reconstructs frozen backbone patch features with an MLP decoder whose alpha chan
 To keep slot order through an episode the paper starts Slot Attention at step t+1 from the slots of step t
 (`SlotAttention.forward(inputs, slots=...)`; `SlotsExtractor.step` does this, `reset` starts fresh).
 
-Run:
+Pretraining, evaluation and attention figures: pretrain_slots.py. Run:
     python minizero/slots.py pretrain --env ObjectReaching --model slate --minutes 45
     python minizero/slots.py evaluate --checkpoint data/slots/ObjectReaching_slate.pt
 """
 from __future__ import annotations
 
-import csv
-import json
-import math
 import os
-import time
 from dataclasses import asdict, dataclass
-from typing import Literal
 
-import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from minizero.common import atomic_torch_save, atomic_write_text, configure_cpu, pick_device
+from minizero.common import atomic_torch_save, pick_device
 
 CHECKPOINT_FORMAT = "minizero.slots/1"
 # K = objects + background; the robot counts as an object (CONVENTIONS: envs.py segmentation).
@@ -322,9 +316,11 @@ class DINOSAUR(nn.Module):
         with torch.no_grad():
             n, fdim = self.backbone(torch.zeros(1, 3, cfg.image_size, cfg.image_size)).shape[1:]
         self.feature_dim = fdim
-        self.input_mlp = nn.Sequential(nn.LayerNorm(fdim), nn.Linear(fdim, cfg.slot_dim), nn.ReLU(),
-                                       nn.Linear(cfg.slot_dim, cfg.slot_dim))
-        if cfg.backbone == "pixels":  # raw pixels know neither position nor context: a CNN + positions instead
+        if cfg.backbone != "pixels":
+            self.input_mlp = nn.Sequential(nn.LayerNorm(fdim), nn.Linear(fdim, cfg.slot_dim), nn.ReLU(),
+                                           nn.Linear(cfg.slot_dim, cfg.slot_dim))
+            self.dec_pos = nn.Parameter(torch.randn(1, 1, n, cfg.slot_dim) * 0.02)
+        else:  # raw pixels know neither position nor context: a CNN + positions instead
             p, d = cfg.patch_size, cfg.slot_dim
             self.pixel_encoder = nn.Sequential(conv_block(3, 64, 5, 1, 2), conv_block(64, 64, 3, p, 1), nn.Conv2d(64, d, 1))
             # Slot Attention's soft position embedding: a linear map of (y, x, 1 - y, 1 - x), for encoder and decoder
@@ -333,7 +329,6 @@ class DINOSAUR(nn.Module):
             self.register_buffer("grid", torch.stack([y, x, 1 - y, 1 - x], -1).reshape(1, n, 4), persistent=False)
             self.input_pos, self.output_pos = nn.Linear(4, d), nn.Linear(4, d)
         self.slot_attention = SlotAttention(cfg.slot_dim, cfg.num_slots, cfg.slot_dim, cfg.mlp_dim, cfg.iters)
-        self.dec_pos = nn.Parameter(torch.randn(1, 1, n, cfg.slot_dim) * 0.02)
         layers, d = [], cfg.slot_dim
         for _ in range(cfg.decoder_layers - 1):
             layers += [nn.Linear(d, cfg.decoder_dim), nn.ReLU()]
@@ -495,297 +490,6 @@ def slot_consistency(masks: torch.Tensor, true: torch.Tensor, min_pixels: int = 
     return same, total
 
 
-# ----------------------------------------------------------------------------------------------------------------
-# Pretraining and evaluation (command line)
-# ----------------------------------------------------------------------------------------------------------------
-@dataclass
-class PretrainArgs:
-    """Pretrain a slot model on random-policy frames (paper §4.1). Defaults are the CPU preset (see README)."""
-    env: str = "ObjectReaching"
-    """environment name for minizero.envs.make_env"""
-    model: Literal["slate", "dinosaur"] = "slate"
-    """which slot model"""
-    frames: int = 20000
-    """random-policy frames to collect (paper: 1M for SLATE, 300k for DINOSAUR)"""
-    seed: int = 0
-    """seed for collection and training"""
-    num_slots: int = 0
-    """K; 0 = the env's default (objects + robot + background)"""
-    vocab_size: int = 128
-    """SLATE dVAE vocabulary (paper 4096)"""
-    encoder: str = "tokens"
-    """SLATE Slot Attention input: 'tokens' or 'cnn' (see SlateConfig.encoder)"""
-    backbone: str = "patch_ae"
-    """DINOSAUR backbone: 'patch_ae', 'pixels' or 'timm:<name>' (see DinosaurConfig.backbone)"""
-    backbone_weights: str = ""
-    """DINOSAUR: local weights file for a timm backbone"""
-    patch_size: int = 2
-    """DINOSAUR backbone 'pixels': patch side"""
-    init_from: str = ""
-    """warm start: copy every weight whose name and shape match from this checkpoint (e.g. a 'tokens' run's
-    dVAE and decoder into a 'cnn' run); the step count starts at 0"""
-    slot_dim: int = 64
-    """D (paper 192 SLATE / 64 DINOSAUR)"""
-    steps: int = 30000
-    """maximum training steps"""
-    minutes: float = 45.0
-    """stop after this much wall time (0 = no limit)"""
-    batch_size: int = 32
-    """batch size (paper 32 SLATE)"""
-    lr_dvae: float = 3e-4
-    """dVAE learning rate (paper 3e-4)"""
-    lr_encoder: float = 1e-4
-    """Slot Attention side learning rate (paper 1e-4; DINOSAUR peak 4e-4)"""
-    lr_decoder: float = 3e-4
-    """transformer / MLP decoder learning rate (paper 3e-4)"""
-    warmup_steps: int = 2000
-    """linear LR warm-up for encoder and decoder (paper 30k; shortened for a CPU budget)"""
-    tau_steps: int = 5000
-    """Gumbel temperature cosine 1.0 -> 0.1 over this many steps (paper 30k)"""
-    half_life: int = 250000
-    """exponential LR decay half-life (paper 250k)"""
-    clip: float = 0.05
-    """gradient clipping, inf-norm (paper 0.05)"""
-    ae_steps: int = 3000
-    """DINOSAUR with backbone patch_ae: steps to pretrain the stand-in backbone first"""
-    out: str = ""
-    """checkpoint path; '' = data/slots/<env>_<model>.pt (a CSV log goes next to it)"""
-    frames_path: str = ""
-    """npz of frames to reuse; '' = data/frames/<env>_<frames>_s<seed>.npz (collected if missing)"""
-    eval_every: int = 1000
-    """steps between held-out FG-ARI evaluations and checkpoints"""
-    device: str = "auto"
-    """'auto' picks CUDA when present"""
-    threads: int = 0
-    """torch CPU threads; 0 = torch default (1 is faster on a CPU shared with other jobs)"""
-    resume: str = ""
-    """checkpoint to continue from (weights and step count; Adam restarts); the CSV log is appended to"""
-
-
-def load_frames(env: str, frames: int, seed: int, path: str = "") -> dict:
-    """Random-policy frames from minizero.envs (cached as npz under data/frames/, which git ignores)."""
-    path = path or os.path.join("data", "frames", f"{env}_{frames}_s{seed}.npz")
-    if os.path.isfile(path):
-        return dict(np.load(path))
-    from minizero.envs import collect_frames
-    print(f"collecting {frames} random-policy frames of {env} (seed {seed}) -> {path}")
-    data = collect_frames(env, frames, seed=seed)
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    np.savez_compressed(path + ".tmp.npz", **data)
-    os.replace(path + ".tmp.npz", path)
-    return data
-
-
-def build_model(args: PretrainArgs, image_size: int) -> nn.Module:
-    k = args.num_slots or DEFAULT_SLOTS.get(args.env, 6)
-    if args.model == "slate":
-        return SLATE(SlateConfig(image_size=image_size, vocab_size=args.vocab_size, num_slots=k, slot_dim=args.slot_dim,
-                                 encoder=args.encoder))
-    return DINOSAUR(DinosaurConfig(image_size=image_size, num_slots=k, slot_dim=args.slot_dim, backbone=args.backbone,
-                                   backbone_weights=args.backbone_weights, patch_size=args.patch_size))
-
-
-def cosine(step: int, total: int, start: float, end: float) -> float:
-    return end + 0.5 * (start - end) * (1 + math.cos(math.pi * min(step / max(total, 1), 1.0)))
-
-
-@torch.no_grad()
-def discovery_metrics(model: nn.Module, frames: np.ndarray, masks: np.ndarray, batch: int = 64) -> dict:
-    """FG-ARI and mBO of the slot masks against ground-truth masks on the given frames."""
-    was_training = model.training
-    model.eval()
-    device = next(model.parameters()).device
-    aris, mbos = [], []
-    for i in range(0, len(frames), batch):
-        image = to_image(frames[i:i + batch]).to(device)
-        pred = grid_masks(model.encode(image)[1], image.shape[-1]).cpu()
-        true = torch.as_tensor(masks[i:i + batch])
-        aris.append(fg_ari(true, pred))
-        mbos.append(mean_best_overlap(true, pred) * len(true))
-    model.train(was_training)
-    ari = torch.cat(aris)
-    return {"fg_ari": float(ari[~ari.isnan()].mean()), "mbo": sum(mbos) / len(frames)}
-
-
-def lr_of(opt, name: str) -> float:
-    return next(g["lr"] for g in opt.param_groups if g["name"] == name)
-
-
-def warm_start(model: nn.Module, path: str) -> int:
-    """Copy every tensor whose name and shape match from a checkpoint of the same model family; returns how many."""
-    source = load_checkpoint(path, expect="slate" if isinstance(model, SLATE) else "dinosaur")[0].state_dict()
-    own = model.state_dict()
-    copied = {k: v for k, v in source.items() if k in own and own[k].shape == v.shape}
-    model.load_state_dict(copied, strict=False)
-    return len(copied)
-
-
-def pretrain(args: PretrainArgs) -> str:
-    from tqdm import tqdm
-    torch.manual_seed(args.seed)
-    configure_cpu(args.threads)
-    device = pick_device(args.device)
-    data = load_frames(args.env, args.frames, args.seed, args.frames_path)
-    episodes = data["episode"]
-    val = episodes >= np.quantile(episodes, 0.95)                              # last 5% of episodes held out
-    train_frames = torch.as_tensor(data["frames"][~val])
-    val_frames, val_masks = data["frames"][val][:512], data["masks"][val][:512]
-    first, offset = 1, 0.0
-    if args.resume:                                                            # continue a run: weights + step count
-        model, old_meta = load_checkpoint(args.resume, expect=args.model, device=args.device)
-        first, offset = old_meta.get("steps", 0) + 1, old_meta.get("seconds", 0)
-        model.backbone.requires_grad_(False) if isinstance(model, DINOSAUR) else None
-    else:
-        model = build_model(args, int(train_frames.shape[1])).to(device)
-    if args.init_from:
-        print(f"warm start from {args.init_from}: copied {warm_start(model, args.init_from)} tensors")
-    out = args.out or os.path.join("data", "slots", f"{args.env}_{args.model}.pt")
-    log_path = out.removesuffix(".pt") + ".csv"
-    os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
-    start = time.time()
-    gen = torch.Generator().manual_seed(args.seed)
-    batch = lambda: to_image(train_frames[torch.randint(len(train_frames), (args.batch_size,), generator=gen)]).to(device)
-
-    if isinstance(model, DINOSAUR) and model.cfg.backbone == "patch_ae" and not args.resume:     # stage 1: the stand-in backbone
-        ae = model.backbone.requires_grad_(True).train()
-        opt = torch.optim.Adam(ae.parameters(), lr=1e-3)
-        for _ in tqdm(range(args.ae_steps), desc="patch autoencoder (not DINO)"):
-            x = batch()
-            loss = F.mse_loss(ae.decoder(ae.encoder(x)), x)
-            opt.zero_grad(); loss.backward(); opt.step()
-        ae.requires_grad_(False).eval()
-
-    groups = {"dvae": [], "encoder": [], "decoder": []}
-    for name, p in model.named_parameters():
-        if p.requires_grad:
-            key = "dvae" if name.startswith("dvae") else "encoder" if name.startswith(("slot_attention", "input_mlp", "cnn", "pixel_encoder", "input_pos")) else "decoder"
-            groups[key].append(p)
-    base = {"dvae": args.lr_dvae, "encoder": args.lr_encoder, "decoder": args.lr_decoder}
-    opt = torch.optim.Adam([{"params": v, "lr": base[k], "name": k} for k, v in groups.items() if v])
-    meta = {"env": args.env, "args": asdict(args), "dataset_frames": int(len(train_frames)), "steps": 0}
-    fields = ["step", "seconds", "loss", "mse", "ce", "tau", "lr_encoder", "val_fg_ari", "val_mbo"]
-    if not (args.resume and os.path.isfile(log_path)):
-        with open(log_path, "w", newline="") as f:
-            csv.writer(f).writerow(fields)
-    model.train()
-    bar = tqdm(range(first, args.steps + 1), desc=f"{args.model} {args.env}")
-    for step in bar:
-        tau = cosine(step, args.tau_steps, 1.0, 0.1)
-        decay = 0.5 ** (step / args.half_life)
-        for g in opt.param_groups:
-            warm = 1.0 if g["name"] == "dvae" else min(1.0, step / max(args.warmup_steps, 1))
-            g["lr"] = base[g["name"]] * warm * decay
-        out_ = model(batch(), tau=tau)
-        opt.zero_grad()
-        out_["loss"].backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip, norm_type="inf")
-        opt.step()
-        elapsed = time.time() - start
-        done = step == args.steps or (args.minutes > 0 and elapsed > 60 * args.minutes)
-        if step % 50 == 0 or done or step % args.eval_every == 0:
-            row = {"step": step, "seconds": round(offset + elapsed, 1), "loss": out_["loss"].item(), "mse": out_["mse"].item(),
-                   "ce": float(out_.get("ce", torch.zeros(())).item()), "tau": round(tau, 4), "lr_encoder": lr_of(opt, "encoder"),
-                   "val_fg_ari": "", "val_mbo": ""}
-            if step % args.eval_every == 0 or done:
-                metrics = discovery_metrics(model, val_frames, val_masks)
-                row["val_fg_ari"], row["val_mbo"] = round(metrics["fg_ari"], 4), round(metrics["mbo"], 4)
-                meta.update(steps=step, seconds=round(offset + elapsed), **{f"val_{k}": v for k, v in metrics.items()})
-                save_checkpoint(out, model, meta)
-                bar.set_postfix(loss=f"{row['loss']:.1f}", fg_ari=row["val_fg_ari"])
-            with open(log_path, "a", newline="") as f:
-                csv.writer(f).writerow([row[k] for k in fields])
-        if done:
-            break
-    print(f"saved {out} after {meta['steps']} steps, {meta.get('seconds', 0)} s; held-out FG-ARI {meta.get('val_fg_ari')}")
-    return out
-
-
-@dataclass
-class EvaluateArgs:
-    """Object-discovery metrics of a checkpoint on held-out random-policy frames, plus an attention-map figure."""
-    checkpoint: str
-    """checkpoint written by `pretrain`"""
-    frames: int = 2000
-    """held-out frames to collect (a seed never used for training)"""
-    seed: int = 12345
-    """held-out collection seed"""
-    frames_path: str = ""
-    """npz of held-out frames to reuse; '' = data/frames/<env>_<frames>_s<seed>.npz (collected if missing)"""
-    episodes: int = 8
-    """episodes (from the held-out frames) for slot-order consistency"""
-    figure: str = ""
-    """PNG path for the attention maps; '' = next to the checkpoint"""
-    device: str = "auto"
-    """'auto' picks CUDA when present"""
-
-
-def consistency(extractor: SlotsExtractor, frames: np.ndarray, masks: np.ndarray, episode: np.ndarray,
-                episodes: int, preinit: bool) -> float:
-    """Fraction of steps in which each object keeps its first slot, with pre-initialisation or fresh slots."""
-    same = total = 0
-    for e in np.unique(episode)[:episodes]:
-        idx = np.flatnonzero(episode == e)
-        extractor.reset()
-        seq = []
-        for t in idx:
-            if not preinit:
-                extractor.reset()
-            seq.append(extractor.step(frames[t:t + 1], return_masks=True)[1][0].cpu())
-        s, n = slot_consistency(torch.stack(seq), torch.as_tensor(masks[idx]))
-        same, total = same + s, total + n
-    return same / max(total, 1)
-
-
-def attention_figure(path: str, frames: np.ndarray, masks: torch.Tensor, title: str = "") -> None:
-    """Paper Fig. 3/4 style: each row an observation, then each slot's mask over the image."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    n, K = masks.shape[:2]
-    fig, axes = plt.subplots(n, K + 1, figsize=(1.4 * (K + 1), 1.4 * n), squeeze=False)
-    for i in range(n):
-        axes[i, 0].imshow(frames[i])
-        for k in range(K):
-            m = masks[i, k, ..., None].numpy()
-            axes[i, k + 1].imshow((frames[i] * m + 255 * (1 - m)).astype(np.uint8))   # what slot k keeps; rest white
-            if i == 0:
-                axes[i, k + 1].set_title(f"slot {k}", fontsize=8)
-    axes[0, 0].set_title("image", fontsize=8)
-    for ax in axes.flat:
-        ax.axis("off")
-    fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
-def evaluate(args: EvaluateArgs) -> dict:
-    torch.manual_seed(args.seed)                                               # fixed slot samples: repeatable numbers
-    model, meta = load_checkpoint(args.checkpoint, device=args.device)
-    env = meta.get("env", "ObjectReaching")
-    data = load_frames(env, args.frames, args.seed, args.frames_path)
-    metrics = discovery_metrics(model, data["frames"], data["masks"])
-    extractor = SlotsExtractor(model, args.device)
-    for preinit in (True, False):
-        key = "consistency_preinit" if preinit else "consistency_fresh"
-        metrics[key] = consistency(extractor, data["frames"], data["masks"], data["episode"], args.episodes, preinit)
-    extractor.reset()
-    pick = np.linspace(0, len(data["frames"]) - 1, 4).astype(int)
-    _, masks = extractor.step(data["frames"][pick], return_masks=True)
-    figure = args.figure or args.checkpoint.removesuffix(".pt") + "_attention.png"
-    attention_figure(figure, data["frames"][pick], masks.cpu(), f"{env} {os.path.basename(args.checkpoint)}: "
-                     f"FG-ARI {metrics['fg_ari']:.3f}")
-    print("| checkpoint | held-out frames | FG-ARI | mBO | consistency (pre-init) | consistency (fresh) |")
-    print(f"| {args.checkpoint} | {len(data['frames'])} | {metrics['fg_ari']:.3f} | {metrics['mbo']:.3f} | "
-          f"{metrics['consistency_preinit']:.3f} | {metrics['consistency_fresh']:.3f} |")
-    print(f"figure: {figure}")
-    metrics.update(checkpoint=args.checkpoint, env=env, heldout_frames=len(data["frames"]), heldout_seed=args.seed,
-                   train_steps=meta.get("steps"), train_seconds=meta.get("seconds"), train_frames=meta.get("dataset_frames"))
-    atomic_write_text(json.dumps(metrics, indent=1), args.checkpoint.removesuffix(".pt") + "_metrics.json")
-    return metrics
-
-
-if __name__ == "__main__":
-    import tyro
-    cli = tyro.extras.subcommand_cli_from_dict({"pretrain": PretrainArgs, "evaluate": EvaluateArgs})
-    pretrain(cli) if isinstance(cli, PretrainArgs) else evaluate(cli)
+if __name__ == "__main__":  # the CLI lives in pretrain_slots.py; this keeps `python minizero/slots.py pretrain ...`
+    from minizero.pretrain_slots import main
+    main()

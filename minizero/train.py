@@ -12,7 +12,8 @@ Run (from the repo root):
     python minizero/train.py --agent ez-v2                     # monolithic baseline, same loop
     python minizero/train.py --preset paper --device auto      # the paper's sizes (a GPU)
     python minizero/train.py --run-dir runs/x --resume         # continue from runs/x/checkpoint.pt
-The run directory gets progress.csv (the data of the paper's Fig. 2) and checkpoint.pt.
+The run directory gets progress.csv (the data of the paper's Fig. 2) and checkpoint.pt. Acting (the search on
+the learned model, batched self-play, evaluation) is in selfplay.py.
 """
 from __future__ import annotations
 
@@ -27,9 +28,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from minizero import gnn, mcts, targets
+from minizero import gnn, targets
 from minizero.common import atomic_torch_save, atomic_write_text, configure_cpu, pick_device
-from minizero.envs import make_env
+from minizero.selfplay import Observer, SelfPlay, evaluate, make_envs, run_search
 
 
 @dataclass
@@ -189,66 +190,8 @@ def validate(cfg: Config) -> Config:
 
 
 # ----------------------------------------------------------------------------------------------
-# The agent's parts: what the replay stores (frozen slots or images), the networks, the search.
+# The networks (gnn.py) for an env and an observer (selfplay.py).
 # ----------------------------------------------------------------------------------------------
-# Objects per env in info["segmentation"] (ids 1..N): Shapes2D's 5 shapes; ObjectReaching's finger + 4 cubes;
-# BlockLifting's robot + cube.
-ORACLE_OBJECTS = {"Shapes2D": 5, "ObjectReaching": 5, "BlockLifting": 2}
-
-
-def oracle_slots(obs: np.ndarray, seg: np.ndarray, num_objects: int) -> torch.Tensor:
-    """Ground-truth slots from the simulator: one per object id, [E, N, 11] = present, centroid (y, x),
-    box (y0, y1, x0, x1) in [-1, 1], sqrt(area), mean RGB. What a perfect object encoder could give."""
-    E, H, W = seg.shape
-    m = torch.as_tensor(seg)[:, None] == torch.arange(1, num_objects + 1)[None, :, None, None]  # [E, N, H, W]
-    mf, area = m.float(), m.sum((2, 3)).float()                                                # area [E, N]
-    present, denom = (area > 0).float(), area.clamp(min=1)
-    ys, xs = torch.linspace(-1, 1, H), torch.linspace(-1, 1, W)
-
-    def extent(any_, grid):  # first and last covered row (or column); 0 for an absent object
-        lo = torch.where(any_, grid, torch.inf).amin(-1)
-        hi = torch.where(any_, grid, -torch.inf).amax(-1)
-        return lo.nan_to_num(0, 0, 0) * present, hi.nan_to_num(0, 0, 0) * present
-
-    cy, cx = (mf.sum(3) * ys).sum(-1) / denom, (mf.sum(2) * xs).sum(-1) / denom
-    (y0, y1), (x0, x1) = extent(m.any(3), ys), extent(m.any(2), xs)
-    rgb = torch.einsum("enhw,ehwc->enc", mf, torch.as_tensor(obs).float() / 255) / denom[..., None]
-    size = (area / (H * W)).sqrt()
-    return torch.cat([torch.stack([present, cy, cx, y0, y1, x0, x1, size], -1), rgb], -1)
-
-
-class Observer:
-    """Env observations -> what the net reads: frozen slots (ObjectZero, §4.1), ground-truth slots
-    (--slots oracle, needs the segmentation) or raw images (EZ-V2)."""
-
-    def __init__(self, cfg: Config, device: torch.device):
-        self.device, self.extractor, self.oracle = device, None, 0
-        if cfg.agent == "objectzero" and cfg.slots == "oracle":
-            self.oracle = ORACLE_OBJECTS[cfg.env]
-            self.num_slots, self.slot_dim = self.oracle, 11
-        elif cfg.agent == "objectzero":
-            from minizero.slots import SlotsExtractor
-
-            if not os.path.exists(cfg.slots_checkpoint):
-                raise FileNotFoundError(
-                    f"slots checkpoint {cfg.slots_checkpoint!r} not found; pretrain one with "
-                    f"`python minizero/slots.py pretrain --env {cfg.env}` or pass --slots-checkpoint PATH")
-            self.extractor = SlotsExtractor.from_checkpoint(cfg.slots_checkpoint, str(device))
-            self.num_slots, self.slot_dim = self.extractor.num_slots, self.extractor.slot_dim
-
-    def reset(self, indices=None):
-        if self.extractor is not None:
-            self.extractor.reset(indices)
-
-    def __call__(self, obs: np.ndarray, seg: np.ndarray | None = None) -> torch.Tensor:
-        """uint8 [E, H, W, 3] (and masks [E, H, W] for the oracle) -> slots [E, K, D] | images."""
-        if self.oracle:
-            return oracle_slots(obs, seg, self.oracle).to(self.device)
-        if self.extractor is None:
-            return torch.as_tensor(obs, device=self.device)
-        return self.extractor.step(obs)
-
-
 def net_config(cfg: Config, env, observer: Observer) -> gnn.NetConfig:
     space = env.action_space
     kw = dict(num_actions=int(space.n)) if hasattr(space, "n") else dict(action_dim=int(space.shape[0]))
@@ -260,31 +203,6 @@ def net_config(cfg: Config, env, observer: Observer) -> gnn.NetConfig:
     return gnn.NetConfig(arch="objectzero" if cfg.agent == "objectzero" else "monolithic",
                          value_support=value_support, zero_init_heads=cfg.zero_init_heads, reward_from=cfg.reward_from,
                          **kw)
-
-
-def run_search(net, x: torch.Tensor, cfg: Config, evaluation: bool, gen: torch.Generator) -> mcts.SearchOutput:
-    """Gumbel search (mcts.py) from the roots x [B, ...] with the learned model."""
-    net.eval()  # BatchNorm of the monolithic net in inference mode
-    with torch.no_grad():
-        root = net.initial_inference(x)
-        n_policy = max(1, cfg.num_candidates // 4)  # EZ-V2: 4 of 16 from the policy, 12 with 3x sigma
-        return mcts.gumbel_search(root, mcts.recurrent_fn_from_net(net), cfg.num_simulations, cfg.num_candidates,
-                                  discount=cfg.discount, evaluation=evaluation, generator=gen,
-                                  num_policy_samples=n_policy, num_wide_samples=cfg.num_candidates - n_policy,
-                                  wide_scale=cfg.wide_scale)
-
-
-def env_action(out: mcts.SearchOutput, i: int):
-    """What env i is sent: the chosen candidate (continuous) or action index (discrete)."""
-    if out.continuous_action is not None:
-        return out.continuous_action[i].cpu().numpy().astype(np.float32)
-    return int(out.action[i])
-
-
-def stored_action(out: mcts.SearchOutput, i: int) -> torch.Tensor:
-    if out.continuous_action is not None:
-        return out.continuous_action[i].cpu()
-    return out.action[i].cpu()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -381,111 +299,17 @@ def make_optimizer(net, cfg: Config):
     raise ValueError(f"--optimizer {cfg.optimizer!r} is not known; choose adam or sgd")
 
 
+def make_replay(cfg: Config, c: gnn.NetConfig, obs_shape) -> targets.Replay:
+    """The buffer for this agent: images (uint8, EZ-V2) or slots (float), actions, and the search's policy over
+    M entries (all discrete actions, or the sampled continuous candidates, stored with it)."""
+    act_shape, act_dtype = ((c.action_dim,), torch.float32) if c.continuous else ((), torch.long)
+    M = cfg.num_candidates if c.continuous else c.num_actions
+    return targets.Replay(tuple(obs_shape), torch.uint8 if cfg.agent == "ez-v2" else torch.float32, act_shape,
+                          act_dtype, M, (M, c.action_dim) if c.continuous else (0,))
+
+
 def planned_updates(cfg: Config) -> int:
     return max(1, int((cfg.env_steps - cfg.start_training) * cfg.replay_ratio))
-
-
-# ----------------------------------------------------------------------------------------------
-# Acting: batched self-play and evaluation. An env whose episode ended is encoded once more (its
-# final observation, the episode's last row) and reset on the next step, so one extractor call
-# per step serves all envs and slot order is carried within every episode (§4.1).
-# ----------------------------------------------------------------------------------------------
-def make_envs(cfg: Config, n: int) -> list:
-    kw = {}
-    if cfg.max_episode_steps:
-        kw["horizon" if cfg.env == "BlockLifting" else "max_steps"] = cfg.max_episode_steps
-    return [make_env(cfg.env, **kw) for _ in range(n)]
-
-
-class SelfPlay:
-    def __init__(self, cfg: Config, device, seed_offset: int):
-        self.cfg = cfg
-        self.envs = make_envs(cfg, cfg.num_envs)
-        self.observer = Observer(cfg, device)
-        first = [e.reset(seed=cfg.seed * 1000 + seed_offset + i) for i, e in enumerate(self.envs)]
-        self.obs = np.stack([o for o, _ in first])
-        self.seg = np.stack([info["segmentation"] for _, info in first])  # read only by --slots oracle
-        self.episodes = [self._new_episode() for _ in self.envs]
-        self.final = [None] * len(self.envs)  # (terminated, return, success) of an episode awaiting its last row
-        self.returns = np.zeros(len(self.envs))
-
-    @staticmethod
-    def _new_episode():
-        return {k: [] for k in ("obs", "action", "reward", "policy", "candidates", "root_value")}
-
-    def step(self, net, replay: targets.Replay, gen, timers) -> tuple[int, list]:
-        """One batched move in every env; finished episodes go to the replay. Returns (env steps, results)."""
-        t0 = time.perf_counter()
-        x = self.observer(self.obs, self.seg)
-        t1 = time.perf_counter()
-        out = run_search(net, x, self.cfg, evaluation=False, gen=gen)
-        t2 = time.perf_counter()
-        steps, finished = 0, []
-        reset_ids = []
-        for i, env in enumerate(self.envs):
-            ep = self.episodes[i]
-            ep["obs"].append(x[i].cpu())
-            if self.final[i] is not None:  # x[i] is the final observation: close the episode, reset
-                terminated, ret, success = self.final[i]
-                replay.add_episode(ep, terminated)
-                finished.append((ret, success))
-                self.episodes[i], self.final[i], self.returns[i] = self._new_episode(), None, 0.0
-                self.obs[i], info = env.reset()
-                self.seg[i] = info["segmentation"]
-                reset_ids.append(i)
-                continue
-            obs, r, term, trunc, info = env.step(env_action(out, i))
-            steps += 1
-            self.returns[i] += r
-            ep["action"].append(stored_action(out, i))
-            ep["reward"].append(float(r))
-            ep["policy"].append(out.action_weights[i].cpu())
-            ep["candidates"].append(out.candidates[i].cpu() if out.candidates is not None else torch.zeros(0))
-            ep["root_value"].append(float(out.search_value[i]))
-            self.obs[i], self.seg[i] = obs, info["segmentation"]
-            if term or trunc:
-                self.final[i] = (bool(term), float(self.returns[i]), bool(info.get("is_success", False)))
-        if reset_ids:
-            self.observer.reset(reset_ids)
-        timers["encode"] += t1 - t0
-        timers["search"] += t2 - t1
-        timers["env"] += time.perf_counter() - t2
-        return steps, finished
-
-
-def evaluate(net, cfg: Config, observer: Observer, envs, gen) -> tuple[float, float]:
-    """Success rate and mean return over cfg.eval_episodes episodes, no Gumbel noise (paper Fig. 2).
-
-    The same episode seeds every evaluation (10_000 + episode number), so curves compare like with like.
-    """
-    observer.reset()
-    E, n = len(envs), cfg.eval_episodes
-    started = min(E, n)
-    first = [envs[i].reset(seed=10_000 + i) for i in range(started)]
-    obs, seg = np.stack([o for o, _ in first]), np.stack([info["segmentation"] for _, info in first])
-    active, returns, results = list(range(started)), np.zeros(started), []
-    while active:
-        x = observer(obs, seg)
-        out = run_search(net, x, cfg, evaluation=True, gen=gen)
-        reset_ids = []
-        for i in list(active):
-            o, r, term, trunc, info = envs[i].step(env_action(out, i))
-            returns[i] += r
-            obs[i], seg[i] = o, info["segmentation"]
-            if term or trunc:
-                results.append((bool(info.get("is_success", False)), returns[i]))
-                returns[i] = 0.0
-                if started < n:
-                    obs[i], info = envs[i].reset(seed=10_000 + started)
-                    seg[i] = info["segmentation"]
-                    started += 1
-                    reset_ids.append(i)
-                else:
-                    active.remove(i)
-        if reset_ids:
-            observer.reset(reset_ids)
-    success = float(np.mean([s for s, _ in results]))
-    return success, float(np.mean([r for _, r in results]))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -533,10 +357,7 @@ def train(cfg: Config) -> dict:
     obs_shape = play.observer(play.obs[:1], play.seg[:1]).shape[1:]
     play.observer.reset()
     c = net.config
-    act_shape, act_dtype = ((c.action_dim,), torch.float32) if c.continuous else ((), torch.long)
-    M = cfg.num_candidates if c.continuous else c.num_actions
-    replay = targets.Replay(obs_shape, torch.uint8 if cfg.agent == "ez-v2" else torch.float32, act_shape, act_dtype, M,
-                    (M, c.action_dim) if c.continuous else (0,))
+    replay = make_replay(cfg, c, obs_shape)
     target_net = gnn.make_net(c).to(device)
     opt = make_optimizer(net, cfg)
     rows: list[dict] = []

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from minizero.slots import (DINOSAUR, SLATE, DinosaurConfig, PretrainArgs, SlateConfig, SlotAttention, SlotsExtractor,
-                            EvaluateArgs, evaluate, fg_ari, load_checkpoint, mean_best_overlap, pretrain,
-                            save_checkpoint, slot_consistency, to_image, warm_start)
+from minizero.pretrain_slots import EvaluateArgs, PretrainArgs, evaluate, pretrain, warm_start
+from minizero.slots import (DINOSAUR, SLATE, DinosaurConfig, SlateConfig, SlotAttention, SlotsExtractor, fg_ari,
+                            load_checkpoint, mean_best_overlap, save_checkpoint, slot_consistency, to_image)
 
 torch.set_num_threads(2)
 TINY_SLATE = SlateConfig(image_size=32, vocab_size=16, num_slots=4, slot_dim=16, mlp_dim=32, d_model=16,

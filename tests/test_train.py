@@ -10,7 +10,7 @@ import time
 import pytest
 import torch
 
-from minizero import train
+from minizero import selfplay, train
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY_FLAGS = {"num-envs": 2, "num-simulations": 4, "num-candidates": 4, "hidden": 32, "batch-size": 8,
@@ -137,7 +137,7 @@ def test_oracle_slots_read_the_masks():
     seg[0, 0:2, 4:8] = 1                      # object 1: rows 0-1, cols 4-7; object 2 absent
     obs = torch.zeros(1, 8, 8, 3, dtype=torch.uint8)
     obs[0, 0:2, 4:8] = torch.tensor([255, 0, 51], dtype=torch.uint8)
-    s = train.oracle_slots(obs.numpy(), seg.numpy(), 2)
+    s = selfplay.oracle_slots(obs.numpy(), seg.numpy(), 2)
     assert s.shape == (1, 2, 11)
     grid = torch.linspace(-1, 1, 8)
     present, cy, cx, y0, y1, x0, x1, size = s[0, 0, :8]
@@ -158,8 +158,8 @@ def test_oracle_slots_need_objectzero(tmp_path):
     assert train.parse_config(["--env", "Shapes2D", "--agent", "ez-v2", "--run-dir", str(tmp_path)]).reward_from == "next"
     cfg = train.parse_config(["--env", "Shapes2D", "--slots", "oracle", "--run-dir", str(tmp_path)])
     assert cfg.reward_from == "transition"
-    obs = train.Observer(cfg, torch.device("cpu"))
-    assert (obs.num_slots, obs.slot_dim) == (train.ORACLE_OBJECTS["Shapes2D"], 11)
+    obs = selfplay.Observer(cfg, torch.device("cpu"))
+    assert (obs.num_slots, obs.slot_dim) == (selfplay.ORACLE_OBJECTS["Shapes2D"], 11)
 
 
 def test_configure_cpu_flushes_denormals():

@@ -1,0 +1,213 @@
+"""Acting (paper §3.2, §6): what the agent sees, the batched Gumbel search it acts with, self-play and evaluation.
+
+Observer turns env images into what the net reads: frozen slots (slots.py, §4.1), ground-truth object slots
+(`--slots oracle`, a diagnostic) or raw images (EZ-V2). SelfPlay steps several envs as one search batch and
+hands finished episodes to the replay; evaluate plays 30 fixed-seed episodes without Gumbel noise (Fig. 2).
+train.py runs them; they read its Config.
+"""
+from __future__ import annotations
+
+import os
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+from minizero import mcts, targets
+from minizero.envs import make_env
+
+if TYPE_CHECKING:
+    from minizero.train import Config
+
+
+# ----------------------------------------------------------------------------------------------
+# What the net reads: frozen slots, ground-truth slots or images.
+# ----------------------------------------------------------------------------------------------
+# Objects per env in info["segmentation"] (ids 1..N): Shapes2D's 5 shapes; ObjectReaching's finger + 4 cubes;
+# BlockLifting's robot + cube.
+ORACLE_OBJECTS = {"Shapes2D": 5, "ObjectReaching": 5, "BlockLifting": 2}
+
+
+def oracle_slots(obs: np.ndarray, seg: np.ndarray, num_objects: int) -> torch.Tensor:
+    """Ground-truth slots from the simulator: one per object id, [E, N, 11] = present, centroid (y, x),
+    box (y0, y1, x0, x1) in [-1, 1], sqrt(area), mean RGB. What a perfect object encoder could give."""
+    E, H, W = seg.shape
+    m = torch.as_tensor(seg)[:, None] == torch.arange(1, num_objects + 1)[None, :, None, None]  # [E, N, H, W]
+    mf, area = m.float(), m.sum((2, 3)).float()                                                # area [E, N]
+    present, denom = (area > 0).float(), area.clamp(min=1)
+    ys, xs = torch.linspace(-1, 1, H), torch.linspace(-1, 1, W)
+
+    def extent(any_, grid):  # first and last covered row (or column); 0 for an absent object
+        lo = torch.where(any_, grid, torch.inf).amin(-1)                                     # +inf when absent
+        hi = torch.where(any_, grid, -torch.inf).amax(-1)
+        return torch.where(present > 0, lo, 0.0), torch.where(present > 0, hi, 0.0)
+
+    cy, cx = (mf.sum(3) * ys).sum(-1) / denom, (mf.sum(2) * xs).sum(-1) / denom
+    (y0, y1), (x0, x1) = extent(m.any(3), ys), extent(m.any(2), xs)
+    rgb = torch.einsum("enhw,ehwc->enc", mf, torch.as_tensor(obs).float() / 255) / denom[..., None]
+    size = (area / (H * W)).sqrt()
+    return torch.cat([torch.stack([present, cy, cx, y0, y1, x0, x1, size], -1), rgb], -1)
+
+
+class Observer:
+    """Env observations -> what the net reads: frozen slots (ObjectZero, §4.1), ground-truth slots
+    (--slots oracle, needs the segmentation) or raw images (EZ-V2)."""
+
+    def __init__(self, cfg: Config, device: torch.device):
+        self.device, self.extractor, self.oracle = device, None, 0
+        if cfg.agent == "objectzero" and cfg.slots == "oracle":
+            self.oracle = ORACLE_OBJECTS[cfg.env]
+            self.num_slots, self.slot_dim = self.oracle, 11
+        elif cfg.agent == "objectzero":
+            from minizero.slots import SlotsExtractor
+
+            if not os.path.exists(cfg.slots_checkpoint):
+                raise FileNotFoundError(
+                    f"slots checkpoint {cfg.slots_checkpoint!r} not found; pretrain one with "
+                    f"`python minizero/slots.py pretrain --env {cfg.env}` or pass --slots-checkpoint PATH")
+            self.extractor = SlotsExtractor.from_checkpoint(cfg.slots_checkpoint, str(device))
+            self.num_slots, self.slot_dim = self.extractor.num_slots, self.extractor.slot_dim
+
+    def reset(self, indices=None):
+        if self.extractor is not None:
+            self.extractor.reset(indices)
+
+    def __call__(self, obs: np.ndarray, seg: np.ndarray | None = None) -> torch.Tensor:
+        """uint8 [E, H, W, 3] (and masks [E, H, W] for the oracle) -> slots [E, K, D] | images."""
+        if self.oracle:
+            return oracle_slots(obs, seg, self.oracle).to(self.device)
+        if self.extractor is None:
+            return torch.as_tensor(obs, device=self.device)
+        return self.extractor.step(obs)
+
+
+# ----------------------------------------------------------------------------------------------
+# The search the agent acts with (mcts.py) on the learned model.
+# ----------------------------------------------------------------------------------------------
+def run_search(net, x: torch.Tensor, cfg: Config, evaluation: bool, gen: torch.Generator) -> mcts.SearchOutput:
+    """Gumbel search (mcts.py) from the roots x [B, ...] with the learned model."""
+    net.eval()  # BatchNorm of the monolithic net in inference mode
+    with torch.no_grad():
+        root = net.initial_inference(x)
+        n_policy = max(1, cfg.num_candidates // 4)  # EZ-V2: 4 of 16 from the policy, 12 with 3x sigma
+        return mcts.gumbel_search(root, mcts.recurrent_fn_from_net(net), cfg.num_simulations, cfg.num_candidates,
+                                  discount=cfg.discount, evaluation=evaluation, generator=gen,
+                                  num_policy_samples=n_policy, num_wide_samples=cfg.num_candidates - n_policy,
+                                  wide_scale=cfg.wide_scale)
+
+
+def env_action(out: mcts.SearchOutput, i: int):
+    """What env i is sent: the chosen candidate (continuous) or action index (discrete)."""
+    if out.continuous_action is not None:
+        return out.continuous_action[i].cpu().numpy().astype(np.float32)
+    return int(out.action[i])
+
+
+def stored_action(out: mcts.SearchOutput, i: int) -> torch.Tensor:
+    if out.continuous_action is not None:
+        return out.continuous_action[i].cpu()
+    return out.action[i].cpu()
+
+
+# ----------------------------------------------------------------------------------------------
+# Acting: batched self-play and evaluation. An env whose episode ended is encoded once more (its
+# final observation, the episode's last row) and reset on the next step, so one extractor call
+# per step serves all envs and slot order is carried within every episode (§4.1).
+# ----------------------------------------------------------------------------------------------
+def make_envs(cfg: Config, n: int) -> list:
+    kw = {}
+    if cfg.max_episode_steps:
+        kw["horizon" if cfg.env == "BlockLifting" else "max_steps"] = cfg.max_episode_steps
+    return [make_env(cfg.env, **kw) for _ in range(n)]
+
+
+class SelfPlay:
+    def __init__(self, cfg: Config, device, seed_offset: int):
+        self.cfg = cfg
+        self.envs = make_envs(cfg, cfg.num_envs)
+        self.observer = Observer(cfg, device)
+        first = [e.reset(seed=cfg.seed * 1000 + seed_offset + i) for i, e in enumerate(self.envs)]
+        self.obs = np.stack([o for o, _ in first])
+        self.seg = np.stack([info["segmentation"] for _, info in first])  # read only by --slots oracle
+        self.episodes = [self._new_episode() for _ in self.envs]
+        self.final = [None] * len(self.envs)  # (terminated, return, success) of an episode awaiting its last row
+        self.returns = np.zeros(len(self.envs))
+
+    @staticmethod
+    def _new_episode():
+        return {k: [] for k in ("obs", "action", "reward", "policy", "candidates", "root_value")}
+
+    def step(self, net, replay: targets.Replay, gen, timers) -> tuple[int, list]:
+        """One batched move in every env; finished episodes go to the replay. Returns (env steps, results)."""
+        t0 = time.perf_counter()
+        x = self.observer(self.obs, self.seg)
+        t1 = time.perf_counter()
+        out = run_search(net, x, self.cfg, evaluation=False, gen=gen)
+        t2 = time.perf_counter()
+        steps, finished = 0, []
+        reset_ids = []
+        for i, env in enumerate(self.envs):
+            ep = self.episodes[i]
+            ep["obs"].append(x[i].cpu())
+            if self.final[i] is not None:  # x[i] is the final observation: close the episode, reset
+                terminated, ret, success = self.final[i]
+                replay.add_episode(ep, terminated)
+                finished.append((ret, success))
+                self.episodes[i], self.final[i], self.returns[i] = self._new_episode(), None, 0.0
+                self.obs[i], info = env.reset()
+                self.seg[i] = info["segmentation"]
+                reset_ids.append(i)
+                continue
+            obs, r, term, trunc, info = env.step(env_action(out, i))
+            steps += 1
+            self.returns[i] += r
+            ep["action"].append(stored_action(out, i))
+            ep["reward"].append(float(r))
+            ep["policy"].append(out.action_weights[i].cpu())
+            ep["candidates"].append(out.candidates[i].cpu() if out.candidates is not None else torch.zeros(0))
+            ep["root_value"].append(float(out.search_value[i]))
+            self.obs[i], self.seg[i] = obs, info["segmentation"]
+            if term or trunc:
+                self.final[i] = (bool(term), float(self.returns[i]), bool(info.get("is_success", False)))
+        if reset_ids:
+            self.observer.reset(reset_ids)
+        timers["encode"] += t1 - t0
+        timers["search"] += t2 - t1
+        timers["env"] += time.perf_counter() - t2
+        return steps, finished
+
+
+def evaluate(net, cfg: Config, observer: Observer, envs, gen) -> tuple[float, float]:
+    """Success rate and mean return over cfg.eval_episodes episodes, no Gumbel noise (paper Fig. 2).
+
+    The same episode seeds every evaluation (10_000 + episode number), so curves compare like with like.
+    """
+    observer.reset()
+    E, n = len(envs), cfg.eval_episodes
+    started = min(E, n)
+    first = [envs[i].reset(seed=10_000 + i) for i in range(started)]
+    obs, seg = np.stack([o for o, _ in first]), np.stack([info["segmentation"] for _, info in first])
+    active, returns, results = list(range(started)), np.zeros(started), []
+    while active:
+        x = observer(obs, seg)
+        out = run_search(net, x, cfg, evaluation=True, gen=gen)
+        reset_ids = []
+        for i in list(active):
+            o, r, term, trunc, info = envs[i].step(env_action(out, i))
+            returns[i] += r
+            obs[i], seg[i] = o, info["segmentation"]
+            if term or trunc:
+                results.append((bool(info.get("is_success", False)), returns[i]))
+                returns[i] = 0.0
+                if started < n:
+                    obs[i], info = envs[i].reset(seed=10_000 + started)
+                    seg[i] = info["segmentation"]
+                    started += 1
+                    reset_ids.append(i)
+                else:
+                    active.remove(i)
+        if reset_ids:
+            observer.reset(reset_ids)
+    success = float(np.mean([s for s, _ in results]))
+    return success, float(np.mean([r for _, r in results]))
