@@ -42,6 +42,7 @@ import torch
 import torch.nn as nn
 
 from minizero.common import configure_cpu, pick_device
+from minizero.selfplay import ORACLE_OBJECTS, oracle_slots
 from minizero.train import make_envs, write_csv  # the same env options and CSV format as ObjectZero's runs
 
 try:
@@ -68,6 +69,9 @@ class Config:
     """Where progress.csv and model.zip go; default runs/<env>_ocrl_s<seed>."""
     slots_checkpoint: str = ""
     """Frozen slots extractor; default data/slots/<env>_slate.pt (BlockLifting: _dinosaur.pt), as train.py."""
+    slots: str = "learned"
+    """learned (the frozen extractor above) | oracle (ground-truth object slots from the simulator's masks,
+    selfplay.oracle_slots: the same diagnostic upper bound as train.py's --slots oracle)."""
     env_steps: int = 500_000
     """Total env steps (summed over envs; rounded up to whole rollouts). OCRL: 2M."""
     num_envs: int = 4
@@ -131,6 +135,10 @@ def validate(cfg: Config) -> Config:
         raise ValueError(f"--d-model {cfg.d_model} must be divisible by --nhead {cfg.nhead}")
     if not cfg.run_dir:
         cfg.run_dir = os.path.join("runs", f"{cfg.env}_ocrl_s{cfg.seed}")
+    if cfg.slots not in ("learned", "oracle"):
+        raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned or oracle")
+    if cfg.slots == "oracle":
+        return cfg
     if not cfg.slots_checkpoint:  # the paper: SLATE, DINOSAUR for Block Lifting (as train.py)
         model = "dinosaur" if cfg.env == "BlockLifting" else "slate"
         cfg.slots_checkpoint = os.path.join("data", "slots", f"{cfg.env}_{model}.pt")
@@ -167,8 +175,31 @@ class SlotsObservation(gym.Wrapper):
         return self.encode(obs), reward, terminated, truncated, info
 
 
-def make_slot_envs(cfg: Config, n: int, model: nn.Module, device: str) -> list[SlotsObservation]:
-    return [SlotsObservation(e, model, device) for e in make_envs(cfg, n)]  # train.make_envs reads env, max_episode_steps
+class OracleSlotsObservation(gym.Wrapper):
+    """An env whose observation is its ground-truth object slots float32 [N, 11] (selfplay.oracle_slots)."""
+
+    def __init__(self, env: gym.Env, num_objects: int):
+        super().__init__(env)
+        self.num_objects = num_objects
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (num_objects, 11), np.float32)
+
+    def encode(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        return oracle_slots(obs[None], info["segmentation"][None], self.num_objects)[0].numpy()
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        return self.encode(obs, info), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return self.encode(obs, info), reward, terminated, truncated, info
+
+
+def make_slot_envs(cfg: Config, n: int, model: nn.Module | None, device: str) -> list[gym.Wrapper]:
+    envs = make_envs(cfg, n)  # train.make_envs reads env, max_episode_steps
+    if cfg.slots == "oracle":
+        return [OracleSlotsObservation(e, ORACLE_OBJECTS[cfg.env]) for e in envs]
+    return [SlotsObservation(e, model, device) for e in envs]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -281,7 +312,9 @@ def train(cfg: Config) -> dict:
 
     device = pick_device(cfg.device)
     configure_cpu(cfg.threads)
-    model_slots, _ = load_checkpoint(cfg.slots_checkpoint, device=str(device))  # frozen; shared by every env
+    model_slots = None
+    if cfg.slots == "learned":
+        model_slots, _ = load_checkpoint(cfg.slots_checkpoint, device=str(device))  # frozen; shared by every env
     vec_env = DummyVecEnv([lambda e=e: Monitor(e) for e in make_slot_envs(cfg, cfg.num_envs, model_slots, str(device))])
     eval_envs = make_slot_envs(cfg, min(cfg.eval_episodes, 8), model_slots, str(device))
     ppo = make_ppo(cfg, vec_env, device)  # seeds python, numpy, torch and the envs

@@ -77,8 +77,8 @@ class Observer:
         """uint8 [E, H, W, 3] (and masks [E, H, W] for the oracle) -> slots [E, K, D] | images."""
         if self.oracle:
             return oracle_slots(obs, seg, self.oracle).to(self.device)
-        if self.extractor is None:
-            return torch.as_tensor(obs, device=self.device)
+        if self.extractor is None:  # a copy: the caller's obs array is overwritten by the next step
+            return torch.tensor(obs, device=self.device)
         return self.extractor.step(obs)
 
 

@@ -85,3 +85,25 @@ def test_bad_input_is_refused(tmp_path):
         baselines.validate(baselines.Config(d_model=30, nhead=8))
     with pytest.raises(ValueError, match="--batch-size"):
         baselines.validate(baselines.Config(batch_size=1))
+
+
+def test_oracle_wrapper_reads_the_ground_truth_objects():
+    env = baselines.OracleSlotsObservation(make_env("Shapes2D", max_steps=5), num_objects=5)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (5, 11) and obs.dtype == np.float32 and env.observation_space.contains(obs)
+    assert (obs[:, 0] == 1).all()  # every shape present at the start
+    pos = env.unwrapped._pos.copy()
+    obs2, *_ = env.step(4 * 1 + 3)  # object 1 right: its centroid x grows unless it bumped
+    if (env.unwrapped._pos[1] != pos[1]).any():
+        assert obs2[1, 2] > obs[1, 2] and np.allclose(obs2[[0, 2, 3, 4]], obs[[0, 2, 3, 4]])
+    else:
+        np.testing.assert_array_equal(obs2, obs)
+
+
+def test_tiny_oracle_run_needs_no_slots_checkpoint(tmp_path):
+    proc = run_baseline(["--env", "Shapes2D", "--slots", "oracle", "--env-steps", "64", "--run-dir", str(tmp_path),
+                         "--slots-checkpoint", str(tmp_path / "missing.pt")] + TINY)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (tmp_path / "progress.csv").exists()
+    proc = run_baseline(["--env", "Shapes2D", "--slots", "bogus", "--run-dir", str(tmp_path)] + TINY)
+    assert proc.returncode != 0 and "--slots 'bogus' is not known" in proc.stderr

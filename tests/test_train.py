@@ -167,3 +167,32 @@ def test_configure_cpu_flushes_denormals():
     configure_cpu(0)
     assert torch.tensor([1e-40]).item() == 0.0       # a float32 denormal becomes zero on entry
     assert torch.tensor([1e-30]).item() != 0.0       # normal small floats are kept
+
+
+@pytest.mark.parametrize("agent,slots", [("ez-v2", "learned"), ("objectzero", "oracle"), ("objectzero", "learned")])
+def test_replay_keeps_every_frame_of_an_episode(agent, slots):
+    """What self-play stores for step t is what the agent saw at step t, not a view the next step overwrites."""
+    cfg = train.validate(train.Config(env="Shapes2D", agent=agent, slots=slots, num_envs=1, num_simulations=2,
+                                      num_candidates=2, hidden=16, max_episode_steps=6, device="cpu"))
+    play = selfplay.SelfPlay(cfg, torch.device("cpu"), seed_offset=0)
+    seen, observe = [], play.observer
+
+    class Recording:  # a copy of everything the agent is shown, taken when it is shown
+        reset = staticmethod(observe.reset)
+
+        def __call__(self, obs, seg=None):
+            x = observe(obs, seg)
+            seen.append(x[0].clone())
+            return x
+
+    play.observer = Recording()
+    net = train.gnn.make_net(train.net_config(cfg, play.envs[0], observe))
+    replay = train.make_replay(cfg, net.config, observe(play.obs, play.seg).shape[1:])
+    observe.reset()
+    gen, timers = torch.Generator().manual_seed(0), dict(encode=0.0, search=0.0, env=0.0)
+    while replay.size == 0:
+        play.step(net, replay, gen, timers)
+    stored = replay.data["obs"][:replay.size]  # the 6 steps and the final observation
+    assert len(stored) == 7
+    torch.testing.assert_close(stored, torch.stack(seen[:7]).to(stored.dtype))
+    assert not all(torch.equal(stored[0], s) for s in stored[1:])  # the episode did change the picture
