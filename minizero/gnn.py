@@ -164,6 +164,9 @@ class NetConfig:
     """ObjectZero: 'next' = reward GNN on the predicted next slots (paper, EZ-V2) or 'transition' = reward GNN on
     the current slots with the action on every node and edge (MuZero's g(s, a)), for rewards the next state
     alone does not show: a Shapes2D bump leaves every object where it was"""
+    residual_dynamics: bool = False
+    """ObjectZero: predict the change of every slot, s^ = s + node_T(...) (C-SWM's transition), instead of the
+    next slots directly (paper eq. 4, OZ-fork): objects the action does not touch then stay put exactly"""
     num_slots: int = 6
     """ObjectZero: slots K per state (paper: 10)"""
     slot_dim: int = 64
@@ -387,9 +390,10 @@ class ObjectZeroNet(_ZeroNet):
         return slots
 
     def dynamics(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Eq. 4: next slots [B, K, D], predicted directly (OZ-fork), equivariant to slot order."""
+        """Eq. 4: next slots [B, K, D], predicted directly (OZ-fork) or as a change (C-SWM), equivariant to slot order."""
         self._check_slots(state, "ObjectZeroNet.dynamics")
-        return self.dynamics_gnn(state, self.encode_action(action))
+        out = self.dynamics_gnn(state, self.encode_action(action))  # [B, K, D]
+        return state + out if self.config.residual_dynamics else out
 
     def predict(self, state: torch.Tensor):
         """Eq. 5: value logits [B, S_v] and policy (logits [B, A] or (mu, sigma)) of a slot state."""

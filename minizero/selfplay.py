@@ -182,6 +182,7 @@ def evaluate(net, cfg: Config, observer: Observer, envs, gen) -> tuple[float, fl
     """Success rate and mean return over cfg.eval_episodes episodes, no Gumbel noise (paper Fig. 2).
 
     The same episode seeds every evaluation (10_000 + episode number), so curves compare like with like.
+    cfg.eval_noise acts as self-play does instead (Gumbel noise: a sample of the improved policy).
     """
     observer.reset()
     E, n = len(envs), cfg.eval_episodes
@@ -191,7 +192,7 @@ def evaluate(net, cfg: Config, observer: Observer, envs, gen) -> tuple[float, fl
     active, returns, results = list(range(started)), np.zeros(started), []
     while active:
         x = observer(obs, seg)
-        out = run_search(net, x, cfg, evaluation=True, gen=gen)
+        out = run_search(net, x, cfg, evaluation=not cfg.eval_noise, gen=gen)
         reset_ids = []
         for i in list(active):
             o, r, term, trunc, info = envs[i].step(env_action(out, i))

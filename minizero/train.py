@@ -93,7 +93,8 @@ class Config:
     fresh_threshold: int = 5_000
     """T2 of eq. 3: the newest T2 transitions always use TD (EZ-V2 DMC: 2e4)."""
     reanalyze_fraction: float = 0.25
-    """Share of a batch whose stale value/policy targets are recomputed by search (EZ-V2: all)."""
+    """Share of a batch whose policy targets a fresh search re-makes, stale samples first; those also take its
+    search value where eq. 3 says so (EZ-V2: all)."""
     priority_alpha: float = 0.6
     """Prioritised replay exponent."""
     priority_beta: float = 0.4
@@ -108,6 +109,8 @@ class Config:
     """ObjectZero reward GNN input: next (the paper: predicted next slots) | transition (current slots + action,
     MuZero's g(s, a)); '' = transition for Shapes2D, whose bump and goal rewards the next state does not show,
     next otherwise."""
+    residual_dynamics: bool = False
+    """ObjectZero: the dynamics GNN predicts each slot's change (C-SWM) instead of the next slots (paper eq. 4)."""
     wide_scale: float = 3.0
     """Continuous: sigma multiplier of the wide root candidates (EZ-V2 std_magnification: 3)."""
     w_reward: float = 1.0
@@ -124,6 +127,10 @@ class Config:
     """Env steps between evaluations."""
     eval_episodes: int = 30
     """Episodes per evaluation (paper Fig. 2: 30)."""
+    eval_noise: bool = False
+    """Evaluate with self-play's Gumbel noise (a sample of the improved policy, as OCRL samples PPO's actions)
+    instead of noise-free (the paper). On Shapes2D a noise-free policy that picks one bump repeats it to the
+    time limit, since a bump leaves the state as it was (data/results/README.md)."""
     checkpoint_interval: int = 2_500
     """Env steps between checkpoints."""
     max_episode_steps: int = 0
@@ -202,7 +209,7 @@ def net_config(cfg: Config, env, observer: Observer) -> gnn.NetConfig:
     value_support = gnn.Support(-cfg.value_max, cfg.value_max, 51)
     return gnn.NetConfig(arch="objectzero" if cfg.agent == "objectzero" else "monolithic",
                          value_support=value_support, zero_init_heads=cfg.zero_init_heads, reward_from=cfg.reward_from,
-                         **kw)
+                         residual_dynamics=cfg.residual_dynamics, **kw)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -229,20 +236,23 @@ def make_targets(replay: targets.Replay, idx, target_net, cfg: Config, update: i
     terminated = D["terminated"][idx]
     z = targets.td_targets_for_unroll(rows, end, terminated, D["reward"], values_table, cfg.td_steps, cfg.discount)
     policy, cands = D["policy"][rows].clone(), D["candidates"][rows].clone()  # [B, U+1, M], [B, U+1, M, act]
-    # Eq. 3: stale samples (after T1) take the search value of a fresh search (reanalysis).
+    # Reanalysis: a fresh search with the target net re-makes the policy targets of reanalyze_fraction of the
+    # batch (EZ's policy reanalysis, from the first update), stale samples first; eq. 3 gives the stale ones
+    # (after T1, older than T2) its search value as value target too.
     use_td = targets.use_td_mask(update, idx, replay.size, cfg.start_mix_step, cfg.fresh_threshold)
-    stale = (~use_td).nonzero().flatten()[: int(cfg.reanalyze_fraction * len(idx))]
-    if len(stale):
-        r = rows[stale]  # [S, U+1]
+    order = torch.cat([(~use_td).nonzero().flatten(), use_td.nonzero().flatten()])  # stale first
+    re = order[: int(cfg.reanalyze_fraction * len(idx))]
+    if len(re):
+        r = rows[re]  # [S, U+1]
         out = run_search(target_net, D["obs"][r.flatten()].to(device), cfg, evaluation=False, gen=gen)
         sv = out.search_value.reshape(r.shape).cpu()
-        absorbing = (r == end[stale, None]) & terminated[stale, None]  # a terminal state's value is 0
-        z[stale] = torch.where(absorbing, torch.zeros_like(sv), sv)
-        policy[stale] = out.action_weights.reshape(*r.shape, -1).cpu()
+        absorbing = (r == end[re, None]) & terminated[re, None]  # a terminal state's value is 0
+        z[re] = torch.where(use_td[re, None], z[re], torch.where(absorbing, torch.zeros_like(sv), sv))
+        policy[re] = out.action_weights.reshape(*r.shape, -1).cpu()
         if out.candidates is not None:
-            cands[stale] = out.candidates.reshape(*r.shape, *out.candidates.shape[1:]).cpu()
+            cands[re] = out.candidates.reshape(*r.shape, *out.candidates.shape[1:]).cpu()
     return dict(rows=rows, state_mask=state_mask, policy_mask=policy_mask, value=z, policy=policy,
-                candidates=cands, reanalysed=len(stale))
+                candidates=cands, reanalysed=len(re))
 
 
 def unroll_loss(net, replay: targets.Replay, idx, weights, tg: dict, cfg: Config, device):

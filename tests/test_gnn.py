@@ -59,13 +59,13 @@ def test_objectzero_shapes(B, K, continuous):
     check_output(step, cfg, B, (K, D), root=False)
 
 
-@pytest.mark.parametrize("reward_from", ["next", "transition"])
+@pytest.mark.parametrize("reward_from,residual", [("next", False), ("transition", False), ("next", True)])
 @pytest.mark.parametrize("edges", ["full", "knn"])
 @pytest.mark.parametrize("continuous", [False, True])
-def test_permutation_symmetries(edges, continuous, reward_from):
+def test_permutation_symmetries(edges, continuous, reward_from, residual):
     torch.manual_seed(1)
     K, B = 6, 4
-    cfg = oz_config(K, continuous, edges=edges, knn_k=2, reward_from=reward_from)
+    cfg = oz_config(K, continuous, edges=edges, knn_k=2, reward_from=reward_from, residual_dynamics=residual)
     net = ObjectZeroNet(cfg)
     slots, action = torch.randn(B, K, D), random_action(cfg, B)
     perm = torch.randperm(K)
@@ -90,6 +90,15 @@ def test_dynamics_uses_action(K, continuous):
     a0 = torch.zeros(3, cfg.action_dim) if continuous else torch.zeros(3, dtype=torch.long)
     a1 = torch.full((3, cfg.action_dim), 0.7) if continuous else torch.full((3,), 4, dtype=torch.long)
     assert (net.dynamics(slots, a0) - net.dynamics(slots, a1)).abs().max() > 1e-3
+
+
+def test_residual_dynamics_adds_the_same_gnn_output_to_the_slots():
+    torch.manual_seed(4)
+    direct = ObjectZeroNet(oz_config(4))
+    residual = ObjectZeroNet(oz_config(4, residual_dynamics=True))
+    residual.load_state_dict(direct.state_dict())  # same weights: only the read-out of eq. 4 differs
+    slots, a = torch.randn(3, 4, D), torch.full((3,), 2, dtype=torch.long)
+    torch.testing.assert_close(residual.dynamics(slots, a), slots + direct.dynamics(slots, a))
 
 
 def test_transition_reward_reads_state_and_action_not_next_state():

@@ -196,3 +196,30 @@ def test_replay_keeps_every_frame_of_an_episode(agent, slots):
     assert len(stored) == 7
     torch.testing.assert_close(stored, torch.stack(seen[:7]).to(stored.dtype))
     assert not all(torch.equal(stored[0], s) for s in stored[1:])  # the episode did change the picture
+
+
+def test_reanalysis_remakes_policy_targets_and_keeps_td_values_before_t1():
+    import dataclasses
+
+    cfg = train.validate(train.Config(env="Shapes2D", slots="oracle", num_envs=1, num_simulations=4, num_candidates=4,
+                                      hidden=16, max_episode_steps=10, reanalyze_fraction=0.5, start_mix_step=10**9,
+                                      device="cpu"))
+    play = selfplay.SelfPlay(cfg, torch.device("cpu"), seed_offset=0)
+    torch.manual_seed(0)
+    net = train.gnn.make_net(train.net_config(cfg, play.envs[0], play.observer))
+    replay = train.make_replay(cfg, net.config, (5, 11))
+    gen, timers = torch.Generator().manual_seed(0), dict(encode=0.0, search=0.0, env=0.0)
+    while replay.size == 0:
+        play.step(net, replay, gen, timers)
+    idx, cpu = torch.tensor([0, 1, 2, 3]), torch.device("cpu")
+    targets_with = lambda c, update: train.make_targets(replay, idx, net, c, update, gen, cpu)
+    stored = targets_with(dataclasses.replace(cfg, reanalyze_fraction=0.0), 0)
+    before_t1 = targets_with(cfg, 0)
+    assert stored["reanalysed"] == 0 and before_t1["reanalysed"] == 2
+    torch.testing.assert_close(before_t1["value"], stored["value"])  # before T1 every value target is TD
+    assert not torch.allclose(before_t1["policy"][:2], stored["policy"][:2])  # a fresh search, fresh noise
+    torch.testing.assert_close(before_t1["policy"][2:], stored["policy"][2:])
+    # after T1, every sample older than T2: the reanalysed half also takes the search value (eq. 3)
+    stale = targets_with(dataclasses.replace(cfg, start_mix_step=0, fresh_threshold=0), 1)
+    assert not torch.allclose(stale["value"][:2], stored["value"][:2])
+    torch.testing.assert_close(stale["value"][2:], stored["value"][2:])
