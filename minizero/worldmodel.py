@@ -16,6 +16,8 @@ whatever order their slots came out, as C-SWM's latent ranking does.
 
     python minizero/worldmodel.py runs/OR_oz_s0_v1/checkpoint.pt runs/OR_ez_s0_v1/checkpoint.pt
     python minizero/worldmodel.py data/results/ObjectReaching/objectzero_cpu_v1/net.pt --episodes 16 --steps 1 5 10
+    python minizero/worldmodel.py runs/OR_oz_s0_v1/checkpoint.pt --export data/results/ObjectReaching/objectzero_cpu_v1/net.pt \
+        --slots-checkpoint data/slots/ObjectReaching_slate.pt
 Checkpoints: a train.py checkpoint, or the net-only file `export` writes (small enough to commit).
 """
 from __future__ import annotations
@@ -103,12 +105,14 @@ def collect(cfg, observer: Observer, episodes: int, seed: int = 20_000):
     return torch.stack(Z, 1), torch.stack(A, 1), lengths  # steps past an episode's end are never read
 
 
-def export(train_checkpoint: str, out: str):
-    """Write the net-only file of a train.py checkpoint (no replay, no optimizer): small enough to commit."""
+def export(train_checkpoint: str, out: str, slots_checkpoint: str = ""):
+    """Write the net-only file of a train.py checkpoint (no replay, no optimizer): small enough to commit.
+    slots_checkpoint: where the frozen extractor it was trained with now lives (e.g. its copy in data/slots)."""
     from minizero.train import load_checkpoint
 
     ck = load_checkpoint(train_checkpoint)
-    atomic_torch_save({"format": NET_FORMAT, "config": ck["config"], "net_config": ck["net_config"],
+    config = dict(ck["config"], **({"slots_checkpoint": slots_checkpoint} if slots_checkpoint else {}))
+    atomic_torch_save({"format": NET_FORMAT, "config": config, "net_config": ck["net_config"],
                        "net": ck["net"], "counters": ck["counters"]}, out)
 
 
@@ -146,10 +150,11 @@ def main(argv=None):
     p.add_argument("--steps", type=int, nargs="+", default=[1, 5, 10], help="unroll depths k")
     p.add_argument("--stride", type=int, default=5, help="a start every stride-th step of an episode")
     p.add_argument("--export", default="", help="write the first checkpoint's net-only file here and exit")
+    p.add_argument("--slots-checkpoint", default="", help="with --export: the extractor's path to record")
     a = p.parse_args(argv)
     configure_cpu(1)
     if a.export:
-        export(a.checkpoints[0], a.export)
+        export(a.checkpoints[0], a.export, a.slots_checkpoint)
         print(f"wrote {a.export}")
         return
     print("| checkpoint | env steps | k | starts | Hits@1 | MRR | MSE | nothing moves: Hits@1 | MRR | MSE |")
