@@ -386,11 +386,14 @@ def train(cfg: Config) -> dict:
         atomic_torch_save({"format": "minizero.train/1", "config": dataclasses.asdict(cfg), "net_config": c.to_dict(),
                            "net": net.state_dict(), "target_net": target_net.state_dict(),
                            "optimizer": opt.state_dict(), "replay": replay.state_dict(), "generator": gen.get_state(),
-                           "torch_rng": torch.get_rng_state(), "counters": dict(counters), "log": rows}, ckpt_path)
+                           "torch_rng": torch.get_rng_state(), "counters": dict(counters), "timers": dict(timers),
+                           "log": rows}, ckpt_path)
 
     from tqdm import tqdm
 
-    timers = dict(encode=0.0, search=0.0, env=0.0, learn=0.0, eval=0.0)
+    timers = dict(encode=0.0, search=0.0, env=0.0, learn=0.0, eval=0.0)  # cumulative seconds, across resumes
+    if ck is not None:
+        timers.update(ck.get("timers", {}))
     acc = {k: 0.0 for k in ("total", "value", "reward", "policy", "consistency", "reanalysed", "n")}
     recent: list[tuple[float, bool]] = []
     start = time.perf_counter() - counters["wall_time"]

@@ -57,7 +57,8 @@ def test_tiny_run_writes_csv_and_checkpoint(env, agent, tmp_path, slots_ckpt):
 def test_resume_continues_counters(tmp_path):
     args = ["--env", "Shapes2D", "--agent", "ez-v2"] + TINY
     run_train(args + ["--env-steps", "30"], tmp_path)
-    first = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]
+    first_ck = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))
+    first, first_timers = first_ck["counters"], first_ck["timers"]
     run_train(args + ["--env-steps", "60", "--resume"], tmp_path)
     ck = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))
     c = ck["counters"]
@@ -67,6 +68,9 @@ def test_resume_continues_counters(tmp_path):
     rows = read_csv(tmp_path / "progress.csv")
     assert [int(r["env_steps"]) for r in rows] == sorted(int(r["env_steps"]) for r in rows)
     assert int(rows[0]["env_steps"]) == first["env_steps"]  # the first run's log is kept
+    for k in ("search", "learn", "eval"):  # the cumulative time columns continue across the resume
+        assert ck["timers"][k] >= first_timers[k] > 0
+        assert float(rows[-1][f"time_{k}"]) >= float(rows[0][f"time_{k}"])
 
 
 def test_ctrl_c_saves_a_checkpoint_that_resumes(tmp_path):
