@@ -135,6 +135,9 @@ class Config:
     """Env steps between checkpoints."""
     max_episode_steps: int = 0
     """Episode time limit; 0 = the env's own (ObjectReaching, BlockLifting: 125; Shapes2D: 100)."""
+    eval_only: bool = False
+    """With --resume: evaluate the checkpoint in run_dir once with these evaluation flags (e.g. --eval-noise),
+    print success rate and mean return, and train nothing."""
     threads: int = 1
     """torch CPU threads; 0 = torch's default. 1: small search batches gain nothing from more, and torch's
     thread pool stalls badly when another process shares the cores (benchmarks/RESULTS.md)."""
@@ -183,6 +186,8 @@ def validate(cfg: Config) -> Config:
         raise ValueError(f"--reward-from {cfg.reward_from!r} is not known; choose next or transition")
     if cfg.reward_from == "transition" and cfg.agent != "objectzero":
         raise ValueError("--reward-from transition needs --agent objectzero (the EZ-V2 net reads r from s')")
+    if cfg.eval_only and not cfg.resume:
+        raise ValueError("--eval-only evaluates an existing checkpoint: add --resume and its --run-dir")
     if not cfg.run_dir:
         cfg.run_dir = os.path.join("runs", f"{cfg.env}_{cfg.agent}_s{cfg.seed}")
     if cfg.slots not in ("learned", "oracle"):
@@ -379,6 +384,13 @@ def train(cfg: Config) -> dict:
     else:
         target_net.load_state_dict(net.state_dict())
     target_net.requires_grad_(False)
+    if cfg.eval_only:
+        success, ret = evaluate(net, cfg, eval_observer, eval_envs, gen)
+        print(f"{ckpt_path}: {counters['env_steps']} env steps, {counters['updates']} updates: evaluation "
+              f"success rate {success:.3f}, mean return {ret:.3f} ({cfg.eval_episodes} episodes, "
+              f"{'with' if cfg.eval_noise else 'without'} Gumbel noise)")
+        return {"env_steps": counters["env_steps"], "updates": counters["updates"], "success_rate": success,
+                "mean_return": ret}
     total_updates = planned_updates(cfg)
     warmup = max(1, total_updates // 100) if cfg.optimizer == "sgd" else 0  # OZ-fork: 1% warm-up
 

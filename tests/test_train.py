@@ -104,7 +104,8 @@ def test_same_seed_same_first_losses(tmp_path):
 
 def test_bad_cli_values_are_refused(tmp_path):
     for args, needle in [(["--agent", "alphazero"], "--agent"), (["--preset", "gpu"], "--preset"),
-                         (["--env-steps", "0"], "--env-steps"), (["--env", "Pong"], "ObjectReaching")]:
+                         (["--env-steps", "0"], "--env-steps"), (["--env", "Pong"], "ObjectReaching"),
+                         (["--eval-only"], "--resume")]:
         proc = subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir",
                                str(tmp_path)] + args, cwd=ROOT, capture_output=True, text=True, timeout=120)
         assert proc.returncode != 0 and needle in proc.stderr, (args, proc.stderr[-1500:])
@@ -227,3 +228,15 @@ def test_reanalysis_remakes_policy_targets_and_keeps_td_values_before_t1():
     stale = targets_with(dataclasses.replace(cfg, start_mix_step=0, fresh_threshold=0), 1)
     assert not torch.allclose(stale["value"][:2], stored["value"][:2])
     torch.testing.assert_close(stale["value"][2:], stored["value"][2:])
+
+
+def test_eval_only_evaluates_the_checkpoint_and_trains_nothing(tmp_path):
+    args = ["--env", "Shapes2D", "--slots", "oracle"] + TINY
+    run_train(args + ["--env-steps", "30"], tmp_path)
+    before = (tmp_path / "checkpoint.pt").read_bytes()
+    proc = run_train(args + ["--resume", "--eval-only"], tmp_path)
+    assert "evaluation success rate" in proc.stdout and "without Gumbel noise" in proc.stdout
+    proc = run_train(args + ["--resume", "--eval-only", "--eval-noise"], tmp_path)
+    assert "with Gumbel noise" in proc.stdout
+    assert (tmp_path / "checkpoint.pt").read_bytes() == before  # nothing trained, nothing written
+    assert len(read_csv(tmp_path / "progress.csv")) == 1
