@@ -29,7 +29,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse
 import atexit
+import contextlib
 import math
+import sys
 import tempfile
 import weakref
 
@@ -47,6 +49,20 @@ def _check_box_action(action, dim: int) -> np.ndarray:
     if not np.all(np.isfinite(a)):
         raise ValueError(f"action {a} contains NaN or inf; the policy produced invalid numbers")
     return np.clip(a, -1.0, 1.0)
+
+
+@contextlib.contextmanager
+def _quiet_c_stdout():
+    """pybullet's C code prints 'argv[0]=' on every connect; keep it out of logs and notebook outputs."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 # ============================== Object Reaching (pybullet) ==============================
@@ -182,7 +198,8 @@ class ObjectReachingEnv(gym.Env):
         self.observation_space = spaces.Box(0, 255, (size, size, 3), np.uint8)
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
         self._pb = pybullet
-        p = self._p = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        with _quiet_c_stdout():
+            p = self._p = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
         p.setGravity(0, 0, -9.81)
         p.setTimeStep(SIM_DT)
         floor_shape = p.createCollisionShape(pybullet.GEOM_BOX, halfExtents=[3.0, 3.0, 0.01])

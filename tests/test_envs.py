@@ -304,3 +304,11 @@ def test_collect_cli_writes_npz(tmp_path):
     data = np.load(out)
     assert data["frames"].shape == (30, 32, 32, 3) and data["masks"].shape == (30, 32, 32)
     assert data["episode"].shape == (30,) and data["masks"].max() == 5
+
+
+def test_object_reaching_prints_nothing_to_stdout():
+    """pybullet's C code prints 'argv[0]=' on connect; envs.py silences it so logs and notebooks stay clean."""
+    code = "from minizero.envs import make_env; e = make_env('ObjectReaching'); e.reset(seed=0); print('done')"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout == "done\n"
