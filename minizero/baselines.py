@@ -162,32 +162,15 @@ class SlotsObservation(gym.Wrapper):
         K, D = self.extractor.num_slots, self.extractor.slot_dim
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (K, D), np.float32)
 
-    def encode(self, obs: np.ndarray) -> np.ndarray:  # uint8 [H, W, 3] -> float32 [K, D]
+    def encode(self, obs: np.ndarray, info: dict) -> np.ndarray:  # uint8 [H, W, 3] -> float32 [K, D]
         return self.extractor.step(obs[None])[0].cpu().numpy().astype(np.float32)
 
-    def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
+    def start_episode(self):
         self.extractor.reset()  # fresh slots at episode start, pre-initialised from step t-1 afterwards
-        return self.encode(obs), info
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        return self.encode(obs), reward, terminated, truncated, info
-
-
-class OracleSlotsObservation(gym.Wrapper):
-    """An env whose observation is its ground-truth object slots float32 [N, 11] (selfplay.oracle_slots)."""
-
-    def __init__(self, env: gym.Env, num_objects: int):
-        super().__init__(env)
-        self.num_objects = num_objects
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (num_objects, 11), np.float32)
-
-    def encode(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        return oracle_slots(obs[None], info["segmentation"][None], self.num_objects)[0].numpy()
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
+        self.start_episode()
         return self.encode(obs, info), info
 
     def step(self, action):
@@ -195,7 +178,22 @@ class OracleSlotsObservation(gym.Wrapper):
         return self.encode(obs, info), reward, terminated, truncated, info
 
 
-def make_slot_envs(cfg: Config, n: int, model: nn.Module | None, device: str) -> list[gym.Wrapper]:
+class OracleSlotsObservation(SlotsObservation):
+    """An env whose observation is its ground-truth object slots float32 [N, 11] (selfplay.oracle_slots)."""
+
+    def __init__(self, env: gym.Env, num_objects: int):
+        gym.Wrapper.__init__(self, env)
+        self.num_objects = num_objects
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (num_objects, 11), np.float32)
+
+    def encode(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        return oracle_slots(obs[None], info["segmentation"][None], self.num_objects)[0].numpy()
+
+    def start_episode(self):
+        pass  # ground truth carries nothing from step to step
+
+
+def make_slot_envs(cfg: Config, n: int, model: nn.Module | None, device: str) -> list[SlotsObservation]:
     envs = make_envs(cfg, n)  # train.make_envs reads env, max_episode_steps
     if cfg.slots == "oracle":
         return [OracleSlotsObservation(e, ORACLE_OBJECTS[cfg.env]) for e in envs]

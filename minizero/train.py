@@ -340,17 +340,22 @@ def write_csv(path: str, rows: list[dict]):
     atomic_write_text("\n".join(lines) + "\n", path)
 
 
-def load_checkpoint(path: str) -> dict:
+TRAIN_FORMAT = "minizero.train/1"
+
+
+def load_checkpoint(path: str, formats: tuple[str, ...] = (TRAIN_FORMAT,)) -> dict:
+    """A checkpoint dict, loaded with weights_only=True; clear errors for a missing, corrupt or foreign file.
+    formats: the accepted "format" tags (worldmodel.py also takes its net-only export)."""
     if not os.path.exists(path):
-        raise FileNotFoundError(f"--resume: no checkpoint at {path!r}; start without --resume or pass the --run-dir "
+        raise FileNotFoundError(f"no checkpoint at {path!r}; start without --resume or pass the --run-dir "
                                 f"of an earlier run")
     try:
         ck = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:
-        raise ValueError(f"checkpoint {path!r} is corrupt or not a minizero training checkpoint "
+        raise ValueError(f"checkpoint {path!r} is corrupt or not a minizero checkpoint "
                          f"({type(e).__name__}: {e}); delete it to start over") from e
-    if not isinstance(ck, dict) or ck.get("format") != "minizero.train/1":
-        raise ValueError(f"{path!r} is not a minizero training checkpoint (format minizero.train/1)")
+    if not isinstance(ck, dict) or ck.get("format") not in formats:
+        raise ValueError(f"{path!r} is not a minizero checkpoint of format {' or '.join(formats)}")
     return ck
 
 
@@ -395,7 +400,7 @@ def train(cfg: Config) -> dict:
     warmup = max(1, total_updates // 100) if cfg.optimizer == "sgd" else 0  # OZ-fork: 1% warm-up
 
     def save():
-        atomic_torch_save({"format": "minizero.train/1", "config": dataclasses.asdict(cfg), "net_config": c.to_dict(),
+        atomic_torch_save({"format": TRAIN_FORMAT, "config": dataclasses.asdict(cfg), "net_config": c.to_dict(),
                            "net": net.state_dict(), "target_net": target_net.state_dict(),
                            "optimizer": opt.state_dict(), "replay": replay.state_dict(), "generator": gen.get_state(),
                            "torch_rng": torch.get_rng_state(), "counters": dict(counters), "timers": dict(timers),

@@ -23,7 +23,6 @@ Checkpoints: a train.py checkpoint, or the net-only file `export` writes (small 
 from __future__ import annotations
 
 import argparse
-import os
 
 import numpy as np
 import torch
@@ -118,16 +117,9 @@ def export(train_checkpoint: str, out: str, slots_checkpoint: str = ""):
 
 def load_net(path: str, device: str = "cpu"):
     """A train.py checkpoint or an exported net -> (net, train Config, counters)."""
-    from minizero.train import Config
+    from minizero.train import TRAIN_FORMAT, Config, load_checkpoint
 
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"no checkpoint at {path!r}; pass a train.py checkpoint.pt or a file `export` wrote")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise ValueError(f"checkpoint {path!r} is corrupt or not a minizero checkpoint ({type(e).__name__}: {e})") from e
-    if not isinstance(ck, dict) or ck.get("format") not in (NET_FORMAT, "minizero.train/1"):
-        raise ValueError(f"{path!r} is neither a train.py checkpoint nor a net exported by worldmodel.py")
+    ck = load_checkpoint(path, formats=(TRAIN_FORMAT, NET_FORMAT))
     net = gnn.make_net(ck["net_config"]).to(device)
     net.load_state_dict(ck["net"])
     return net.eval(), Config(**ck["config"]), ck["counters"]

@@ -66,3 +66,16 @@ def test_unroll_metrics_and_export_round_trip(tmp_path):
         worldmodel.load_net(str(tmp_path / "bad.pt"))
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
         worldmodel.load_net(str(tmp_path / "missing.pt"))
+
+
+def test_a_dynamics_that_changes_nothing_scores_exactly_nothing_moves():
+    cfg = train.validate(train.Config(env="Shapes2D", slots="oracle", max_episode_steps=12, hidden=16,
+                                      residual_dynamics=True, device="cpu"))
+    observer = Observer(cfg, torch.device("cpu"))
+    net = gnn.make_net(train.net_config(cfg, make_env("Shapes2D"), observer)).eval()
+    last = net.dynamics_gnn.node_mlp[-1]
+    torch.nn.init.zeros_(last.weight), torch.nn.init.zeros_(last.bias)  # s^ = s + 0: every unroll stays put
+    Z, A, lengths = worldmodel.collect(cfg, observer, episodes=3)
+    for r in worldmodel.unroll_metrics(net, Z, A, lengths, steps=(1, 4), stride=2):
+        assert (r["hits1"], r["mrr"], r["mse"]) == (r["copy_hits1"], r["copy_mrr"], r["copy_mse"])
+        assert r["copy_mse"] > 0  # the episodes did move, so the comparison is not between zeros
