@@ -12,7 +12,7 @@ train.py's progress.csv format: env_steps, success_rate, mean_return, ...), e.g.
 `python minizero/train.py --run-dir data/results/ObjectReaching/objectzero/seed0`.
 
 Run:
-    python minizero/plot.py --results data/results --out data/fig2.png
+    python minizero/plot.py --results data/results --out data/fig2.png [--table]
 In code: `figure2(load_results("data/results"), "data/fig2.png")`; attention maps of a slots checkpoint:
 `attention_maps("data/slots/ObjectReaching_slate.pt", frames, "maps.png")` (drawn by pretrain_slots.attention_figure).
 """
@@ -110,6 +110,22 @@ def figure2(results: dict, path: str | None = None, metrics=tuple(METRICS), num:
     return fig
 
 
+def results_table(results: dict) -> str:
+    """The README's results table (markdown): per task and method, each seed's last evaluation, as mean +- std
+    (population) over seeds: success rate, return, env steps and wall time."""
+    lines = ["| task | method | seeds | env steps | success rate | return | wall time (min) |", "|---|---|---|---|---|---|---|"]
+    for env, methods in results.items():
+        for method, runs in methods.items():
+            last = {k: np.array([r[k][-1] for r in runs]) for k in ("env_steps", "success_rate", "mean_return",
+                                                                     "wall_time")}
+            fmt = lambda x, d: "-" if np.isnan(x).all() else f"{np.nanmean(x):.{d}f} +- {np.nanstd(x):.{d}f}"
+            steps = f"{int(last['env_steps'].min())}" + ("" if np.ptp(last["env_steps"]) == 0 else
+                                                          f"-{int(last['env_steps'].max())}")
+            lines.append(f"| {env} | {method} | {len(runs)} | {steps} | {fmt(last['success_rate'], 2)} | "
+                         f"{fmt(last['mean_return'], 2)} | {fmt(last['wall_time'] / 60, 0)} |")
+    return "\n".join(lines)
+
+
 def attention_maps(checkpoint: str, frames: np.ndarray, path: str, title: str = "") -> None:
     """Fig. 3/4: each frame uint8 [N, H, W, 3] and what every slot of a pretrained extractor attends to."""
     from minizero.slots import SlotsExtractor
@@ -126,6 +142,8 @@ class PlotArgs:
     """folder laid out as <env>/<method>/seed<k>.csv (or seed<k>/progress.csv)"""
     out: str = "data/fig2.png"
     """PNG to write"""
+    table: bool = False
+    """also print the README's results table (each seed's last evaluation, mean +- std over seeds)"""
 
 
 def main(argv: list[str] | None = None) -> str:
@@ -142,6 +160,8 @@ def main(argv: list[str] | None = None) -> str:
     for env, methods in results.items():
         print(env + ": " + ", ".join(f"{m} x{len(r)}" for m, r in methods.items()))
     print(f"wrote {args.out}")
+    if args.table:
+        print(results_table(results))
     return args.out
 
 

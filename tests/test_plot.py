@@ -124,3 +124,14 @@ def test_attention_maps_from_a_checkpoint(tmp_path):
     plot.attention_maps(str(tmp_path / "s.pt"), frames, str(tmp_path / "maps.png"))
     img = plt.imread(str(tmp_path / "maps.png"))
     assert img.shape[1] > img.shape[0]  # a row per frame, image + 3 slot columns: wider than tall
+
+
+def test_results_table_reports_each_seeds_last_evaluation(results):
+    root, runs = results
+    table = plot.results_table(plot.load_results(str(root))).splitlines()
+    assert len(table) == 2 + 3  # header, rule, one row per (task, method)
+    row = next(line for line in table if "| ObjectReaching | objectzero |" in line)
+    last = np.array([runs["objectzero", s][1][-1] for s in (0, 1)])
+    assert f"{last.mean():.2f} +- {last.std():.2f}" in row
+    assert "| 2 | 1000-1100 |" in row  # seeds, and their last env steps differ
+    assert "| Shapes2D | objectzero | 1 | 200 | 1.00 +- 0.00 | 1.00 +- 0.00 | - |" in table
