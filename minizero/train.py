@@ -8,7 +8,7 @@ and encoded next slots for ObjectZero (the encoder is frozen, §4.2), SimSiam ne
 
 Run (from the repo root):
     python minizero/train.py                                   # ObjectReaching, shipped SLATE, CPU preset
-    python minizero/train.py --env Shapes2D --env-steps 20000  # the fast discrete check
+    python minizero/train.py --preset shapes2d --slots oracle  # Shapes2D, learns in ~20 min on 2 cores
     python minizero/train.py --agent ez-v2                     # monolithic baseline, same loop
     python minizero/train.py --preset paper --device auto      # the paper's sizes (a GPU)
     python minizero/train.py --run-dir runs/x --resume         # continue from runs/x/checkpoint.pt
@@ -42,7 +42,8 @@ class Config:
     agent: str = "objectzero"
     """objectzero (frozen slots + GNNs) | ez-v2 (monolithic CNN trained end to end)."""
     preset: str = "cpu"
-    """cpu (small, for 2 cores) | paper (OZ-fork oc_cw.yaml sizes, for a GPU)."""
+    """cpu (small, for 2 cores) | shapes2d (cpu + the recipe that learns Shapes2D on 2 cores, PRESETS) |
+    paper (OZ-fork oc_cw.yaml sizes, for a GPU)."""
     seed: int = 0
     """Seeds torch, numpy, python and the envs."""
     device: str = "auto"
@@ -145,6 +146,12 @@ class Config:
 
 PRESETS = {
     "cpu": {},
+    # The CPU recipe that learns random-layout Shapes2D in ~20 min (data/results/README.md, session 4). Its key
+    # setting is the low replay ratio: the reward model has to see ~20k distinct transitions before it knows
+    # the bump and goal rules on new layouts, and updates cost far more than env steps here.
+    "shapes2d": dict(env="Shapes2D", value_max=5.0, zero_init_heads=False, lr=1e-3, start_mix_step=20_000,
+                     w_consistency=50.0, num_candidates=16, eval_noise=True, replay_ratio=0.125, env_steps=32_000,
+                     eval_interval=4_000, checkpoint_interval=4_000),
     "paper": dict(num_simulations=32, num_candidates=16, hidden=512, batch_size=256, optimizer="sgd", lr=0.2,
                   replay_ratio=1.0, start_training=2_000, start_mix_step=40_000, fresh_threshold=20_000,
                   reanalyze_fraction=1.0, env_steps=100_000, eval_interval=5_000, checkpoint_interval=5_000),

@@ -240,3 +240,12 @@ def test_eval_only_evaluates_the_checkpoint_and_trains_nothing(tmp_path):
     assert "with Gumbel noise" in proc.stdout
     assert (tmp_path / "checkpoint.pt").read_bytes() == before  # nothing trained, nothing written
     assert len(read_csv(tmp_path / "progress.csv")) == 1
+
+
+def test_shapes2d_preset_sets_its_recipe_and_flags_still_override(tmp_path):
+    cfg = train.parse_config(["--preset", "shapes2d", "--run-dir", str(tmp_path)])
+    assert (cfg.env, cfg.replay_ratio, cfg.value_max, cfg.zero_init_heads, cfg.eval_noise) == \
+        ("Shapes2D", 0.125, 5.0, False, True)
+    assert cfg.reward_from == "transition"  # the Shapes2D default follows the preset's env
+    cfg = train.parse_config(["--preset", "shapes2d", "--replay-ratio", "0.5", "--run-dir", str(tmp_path)])
+    assert cfg.replay_ratio == 0.5 and cfg.lr == 1e-3
