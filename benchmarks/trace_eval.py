@@ -1,0 +1,53 @@
+"""How do a Shapes2D run's noise-free evaluation episodes end? A diagnostic for issue 6.
+
+The noise-free policy is a deterministic function of the state, so once it picks an action that leaves the state
+as it was (a bump, or a move of an object already scored and removed), it repeats it to the time limit. This
+plays the first N evaluation episodes (seeds 10_000 + i, as selfplay.evaluate) with a checkpoint's noise-free
+search and prints, per episode: return, goals, bumps, distinct states, and the period of the loop it ends in.
+
+    python benchmarks/trace_eval.py runs/S2D_v8_rr125_s1/checkpoint.pt --episodes 10
+"""
+import argparse
+
+import torch
+
+from minizero import gnn
+from minizero.envs import GOAL_REWARD, make_env
+from minizero.selfplay import ORACLE_OBJECTS, oracle_slots, run_search
+from minizero.train import Config, load_checkpoint
+
+
+@torch.no_grad()
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint", help="a train.py checkpoint of a Shapes2D --slots oracle run")
+    p.add_argument("--episodes", type=int, default=10)
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    ck = load_checkpoint(a.checkpoint)
+    cfg = Config(**ck["config"])
+    if cfg.env != "Shapes2D" or cfg.slots != "oracle":
+        raise SystemExit(f"{a.checkpoint}: this trace reads oracle slots, so it needs a Shapes2D --slots oracle run")
+    net = gnn.make_net(ck["net_config"])
+    net.load_state_dict(ck["net"])
+    net.eval()
+    gen = torch.Generator().manual_seed(0)
+    for i in range(a.episodes):
+        env = make_env("Shapes2D")
+        obs, info = env.reset(seed=10_000 + i)
+        states, ret, goals, bumps, done = [], 0.0, 0, 0, False
+        while not done:
+            states.append(env.unwrapped._pos.tobytes())
+            x = oracle_slots(obs[None], info["segmentation"][None], ORACLE_OBJECTS["Shapes2D"])
+            action = int(run_search(net, x, cfg, evaluation=True, gen=gen).action)
+            obs, r, term, trunc, info = env.step(action)
+            ret, goals, bumps, done = ret + r, goals + (r > GOAL_REWARD / 2), bumps + (r < -0.05), term or trunc
+        last = states[-1]
+        period = next((k for k in range(1, 10) if len(states) > k and states[-1 - k] == last), None) if trunc else None
+        print(f"episode {i}: return {ret:+.2f}, {goals} goals, {bumps} bumps, {len(states)} steps, "
+              f"{len(set(states))} distinct states, " + (f"ends in a loop of period {period}" if period else
+                                                        "success" if term else "no short loop at the end"))
+
+
+if __name__ == "__main__":
+    main()
