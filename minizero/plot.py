@@ -19,6 +19,7 @@ In code: `figure2(load_results("data/results"), "data/fig2.png")`; attention map
 from __future__ import annotations
 
 import csv
+import fnmatch
 import glob
 import os
 import re
@@ -144,6 +145,8 @@ class PlotArgs:
     """PNG to write"""
     table: bool = False
     """also print the README's results table (each seed's last evaluation, mean +- std over seeds)"""
+    methods: tuple[str, ...] = ()
+    """keep only the method folders matching one of these shell patterns (e.g. '*_v8*' 'ocrl*'); () = all"""
 
 
 def main(argv: list[str] | None = None) -> str:
@@ -153,9 +156,13 @@ def main(argv: list[str] | None = None) -> str:
     matplotlib.use("Agg")  # a file, no window
     args = tyro.cli(PlotArgs, args=argv)
     results = load_results(args.results)
+    if args.methods:
+        results = {env: kept for env, methods in results.items() if (kept := {
+            m: runs for m, runs in methods.items() if any(fnmatch.fnmatch(m, pat) for pat in args.methods)})}
     if not results:
         raise SystemExit(f"error: no seed*.csv or seed*/progress.csv under {args.results!r} (layout "
-                         f"<env>/<method>/seed<k>.csv); run train.py / baselines.py with --run-dir there first")
+                         f"<env>/<method>/seed<k>.csv) match --methods {list(args.methods) or '(all)'}; run "
+                         f"train.py / baselines.py with --run-dir there first")
     figure2(results, args.out)
     for env, methods in results.items():
         print(env + ": " + ", ".join(f"{m} x{len(r)}" for m, r in methods.items()))

@@ -105,6 +105,18 @@ def test_cli_writes_a_png_and_refuses_an_empty_folder(results, tmp_path):
     assert proc.returncode != 0 and "seed<k>.csv" in proc.stderr and not (tmp_path / "x.png").exists()
 
 
+def test_cli_methods_filter_keeps_matching_runs_and_prints_the_table(results, tmp_path):
+    root, _ = results
+    cmd = [sys.executable, os.path.join(ROOT, "minizero", "plot.py"), "--results", str(root), "--out",
+           str(tmp_path / "f.png"), "--table", "--methods", "oc*"]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "ObjectReaching: ocrl x2" in proc.stdout and "Shapes2D" not in proc.stdout  # no ocrl run there
+    assert "| ObjectReaching | ocrl | 2 |" in proc.stdout and "| objectzero |" not in proc.stdout
+    proc = subprocess.run(cmd[:-1] + ["dreamer*"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "--methods ['dreamer*']" in proc.stderr
+
+
 def test_a_csv_without_env_steps_is_refused(tmp_path):
     p = tmp_path / "bad.csv"
     p.write_text("step,loss\n1,2\n")
