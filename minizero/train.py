@@ -8,7 +8,7 @@ and encoded next slots for ObjectZero (the encoder is frozen, §4.2), SimSiam ne
 
 Run (from the repo root):
     python minizero/train.py                                   # ObjectReaching, shipped SLATE, CPU preset
-    python minizero/train.py --preset shapes2d --slots oracle  # Shapes2D, learns in ~20 min on 2 cores
+    python minizero/train.py --preset shapes2d --slots oracle  # Shapes2D: beats random after ~23 min
     python minizero/train.py --agent ez-v2                     # monolithic baseline, same loop
     python minizero/train.py --preset paper --device auto      # the paper's sizes (a GPU)
     python minizero/train.py --run-dir runs/x --resume         # continue from runs/x/checkpoint.pt
@@ -146,9 +146,10 @@ class Config:
 
 PRESETS = {
     "cpu": {},
-    # The CPU recipe that learns random-layout Shapes2D in ~20 min (data/results/README.md, session 4). Its key
-    # setting is the low replay ratio: the reward model has to see ~20k distinct transitions before it knows
-    # the bump and goal rules on new layouts, and updates cost far more than env steps here.
+    # The CPU recipe that beats random on random-layout Shapes2D after ~23 min (24k env steps; data/results/
+    # README.md, session 4). Its key setting is the low replay ratio: the reward model must see many distinct
+    # transitions (~10-20k) before it knows the bump and goal rules on new layouts, and on a CPU an update costs
+    # ~45 env steps.
     "shapes2d": dict(env="Shapes2D", value_max=5.0, zero_init_heads=False, lr=1e-3, start_mix_step=20_000,
                      w_consistency=50.0, num_candidates=16, eval_noise=True, replay_ratio=0.125, env_steps=32_000,
                      eval_interval=4_000, checkpoint_interval=4_000),
