@@ -26,6 +26,7 @@ from minizero import gnn
 from minizero.envs import make_env
 from minizero.selfplay import ORACLE_OBJECTS, oracle_slots
 from minizero.train import load_checkpoint
+from minizero.worldmodel import load_net
 
 NUM_ACTIONS = 16
 
@@ -66,20 +67,28 @@ def random_transitions(n: int, seed: int = 0):
 
 
 @torch.no_grad()
-def score(net, states, true_r) -> str:
+def reward_stats(net, states, true_r) -> dict:
+    """Mean predicted reward of bump / plain / goal actions, and how often the argmax action is a bump or a goal."""
     n = len(states)
     slots = net.initial_inference(states).state.repeat_interleave(NUM_ACTIONS, 0)
     pred = net.recurrent_inference(slots, torch.arange(NUM_ACTIONS).repeat(n)).reward.view(n, NUM_ACTIONS)
     bump, goal = true_r < -0.05, true_r > 0.5
     best = pred.argmax(1)
-    picks_bump = bump[torch.arange(n), best].float().mean()
-    finds_goal = goal[torch.arange(n), best][goal.any(1)].float().mean()
-    return (f"predicted bump {pred[bump].mean():+.3f} plain {pred[~bump & ~goal].mean():+.3f} goal "
-            f"{pred[goal].mean():+.3f} | argmax is a bump {picks_bump:.3f} (all actions {bump.float().mean():.3f}) "
-            f"| finds the goal {finds_goal:.3f} ({int(goal.any(1).sum())} states have one)")
+    return dict(bump=float(pred[bump].mean()), plain=float(pred[~bump & ~goal].mean()), goal=float(pred[goal].mean()),
+                picks_bump=float(bump[torch.arange(n), best].float().mean()), bump_share=float(bump.float().mean()),
+                finds_goal=float(goal[torch.arange(n), best][goal.any(1)].float().mean()),
+                goal_states=int(goal.any(1).sum()))
+
+
+def score(net, states, true_r) -> str:
+    r = reward_stats(net, states, true_r)
+    return (f"predicted bump {r['bump']:+.3f} plain {r['plain']:+.3f} goal {r['goal']:+.3f} | argmax is a bump "
+            f"{r['picks_bump']:.3f} (all actions {r['bump_share']:.3f}) | finds the goal {r['finds_goal']:.3f} "
+            f"({r['goal_states']} states have one)")
 
 
 def fit(slots, actions, rewards, tests, steps: int = 3000, batch: int = 256, log_every: int = 1000):
+    """A fresh transition-reward GNN fitted to (slots, action) -> reward alone; prints its score every log_every."""
     c = gnn.NetConfig(num_actions=NUM_ACTIONS, num_slots=slots.shape[1], slot_dim=slots.shape[2], hidden=128,
                       reward_from="transition", zero_init_heads=False)
     torch.manual_seed(0)
@@ -88,13 +97,14 @@ def fit(slots, actions, rewards, tests, steps: int = 3000, batch: int = 256, log
     gen, t0 = torch.Generator().manual_seed(0), time.perf_counter()
     for step in range(1, steps + 1):
         i = torch.randint(0, len(slots), (batch,), generator=gen)
-        logits = net.predict_reward(None, slots[i], actions[i])
+        logits = net.predict_reward(None, net.represent(slots[i]), actions[i])
         loss = -(gnn.scalar_to_support(rewards[i], c.reward_support) * F.log_softmax(logits, -1)).sum(-1).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
         if step % log_every == 0:
             print(f"  step {step:5d} ({time.perf_counter() - t0:4.0f} s): {score(net, *tests)}", flush=True)
+    return net
 
 
 def main():
@@ -107,13 +117,10 @@ def main():
     torch.set_num_threads(1)
     tests = test_states()
     for path in a.checkpoints:
-        ck = load_checkpoint(path)
-        if ck["config"]["env"] != "Shapes2D" or ck["config"]["slots"] != "oracle":
+        net, cfg, counters = load_net(path)
+        if cfg.env != "Shapes2D" or cfg.slots != "oracle":
             raise SystemExit(f"{path}: this probe reads oracle slots, so it needs a Shapes2D --slots oracle run")
-        net = gnn.make_net(ck["net_config"])
-        net.load_state_dict(ck["net"])
-        print(f"{path} ({ck['counters']['env_steps']} env steps, {ck['counters']['updates']} updates): "
-              f"{score(net.eval(), *tests)}")
+        print(f"{path} ({counters['env_steps']} env steps, {counters['updates']} updates): {score(net, *tests)}")
     for n in a.fit:
         slots, actions, rewards = random_transitions(n)
         print(f"fit on {n} random transitions ({int((rewards > 0.5).sum())} goals):")

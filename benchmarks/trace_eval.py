@@ -11,10 +11,9 @@ import argparse
 
 import torch
 
-from minizero import gnn
 from minizero.envs import GOAL_REWARD, make_env
 from minizero.selfplay import ORACLE_OBJECTS, oracle_slots, run_search
-from minizero.train import Config, load_checkpoint
+from minizero.worldmodel import load_net
 
 
 @torch.no_grad()
@@ -24,13 +23,9 @@ def main():
     p.add_argument("--episodes", type=int, default=10)
     a = p.parse_args()
     torch.set_num_threads(1)
-    ck = load_checkpoint(a.checkpoint)
-    cfg = Config(**ck["config"])
+    net, cfg, _ = load_net(a.checkpoint)
     if cfg.env != "Shapes2D" or cfg.slots != "oracle":
         raise SystemExit(f"{a.checkpoint}: this trace reads oracle slots, so it needs a Shapes2D --slots oracle run")
-    net = gnn.make_net(ck["net_config"])
-    net.load_state_dict(ck["net"])
-    net.eval()
     gen = torch.Generator().manual_seed(0)
     for i in range(a.episodes):
         env = make_env("Shapes2D")

@@ -114,12 +114,14 @@ def figure2(results: dict, path: str | None = None, metrics=tuple(METRICS), num:
 def results_table(results: dict) -> str:
     """The README's results table (markdown): per task and method, each seed's last evaluation, as mean +- std
     (population) over seeds: success rate, return, env steps and wall time."""
+    def fmt(x: np.ndarray, digits: int) -> str:
+        return "-" if np.isnan(x).all() else f"{np.nanmean(x):.{digits}f} +- {np.nanstd(x):.{digits}f}"
+
     lines = ["| task | method | seeds | env steps | success rate | return | wall time (min) |", "|---|---|---|---|---|---|---|"]
     for env, methods in results.items():
         for method, runs in methods.items():
             last = {k: np.array([r[k][-1] for r in runs]) for k in ("env_steps", "success_rate", "mean_return",
                                                                      "wall_time")}
-            fmt = lambda x, d: "-" if np.isnan(x).all() else f"{np.nanmean(x):.{d}f} +- {np.nanstd(x):.{d}f}"
             steps = f"{int(last['env_steps'].min())}" + ("" if np.ptp(last["env_steps"]) == 0 else
                                                           f"-{int(last['env_steps'].max())}")
             lines.append(f"| {env} | {method} | {len(runs)} | {steps} | {fmt(last['success_rate'], 2)} | "
@@ -156,9 +158,10 @@ def main(argv: list[str] | None = None) -> str:
     matplotlib.use("Agg")  # a file, no window
     args = tyro.cli(PlotArgs, args=argv)
     results = load_results(args.results)
-    if args.methods:
-        results = {env: kept for env, methods in results.items() if (kept := {
-            m: runs for m, runs in methods.items() if any(fnmatch.fnmatch(m, pat) for pat in args.methods)})}
+    if args.methods:  # keep the matching methods, and the tasks that still have one
+        results = {env: {m: runs for m, runs in methods.items() if any(fnmatch.fnmatch(m, p) for p in args.methods)}
+                   for env, methods in results.items()}
+        results = {env: methods for env, methods in results.items() if methods}
     if not results:
         raise SystemExit(f"error: no seed*.csv or seed*/progress.csv under {args.results!r} (layout "
                          f"<env>/<method>/seed<k>.csv) match --methods {list(args.methods) or '(all)'}; run "

@@ -1,17 +1,81 @@
-"""Benchmark scripts that need optional packages refuse clearly without them."""
+"""Benchmark and probe scripts: the Shapes2D probes run on a tiny train.py checkpoint, refuse runs they cannot
+read, and score against the true game rules; scripts that need optional packages refuse clearly without them."""
 import importlib.util
 import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
+import torch
+
+from minizero.envs import DIRECTIONS, GRID, make_env
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+import probe_reward  # noqa: E402
+
+TINY = ["--env", "Shapes2D", "--slots", "oracle", "--num-envs", "2", "--num-simulations", "4", "--num-candidates",
+        "4", "--hidden", "16", "--batch-size", "8", "--start-training", "16", "--eval-episodes", "2",
+        "--eval-interval", "1000", "--checkpoint-interval", "1000", "--max-episode-steps", "12", "--env-steps", "30"]
+
+
+def run(script, *args, timeout=300):
+    return subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", script), *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    d = tmp_path_factory.mktemp("s2d")
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir", str(d)] + TINY,
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return d / "checkpoint.pt"
+
+
+def test_probe_reward_scores_a_checkpoint_and_refuses_other_runs(tiny_checkpoint, tmp_path):
+    proc = run("probe_reward.py", str(tiny_checkpoint))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "argmax is a bump" in proc.stdout and "finds the goal" in proc.stdout
+    ck = torch.load(tiny_checkpoint, weights_only=True)
+    ck["config"]["env"] = "ObjectReaching"
+    torch.save(ck, tmp_path / "other.pt")
+    proc = run("probe_reward.py", str(tmp_path / "other.pt"))
+    assert proc.returncode != 0 and "Shapes2D --slots oracle" in proc.stderr
+
+
+def test_trace_eval_prints_one_line_per_episode(tiny_checkpoint):
+    proc = run("trace_eval.py", str(tiny_checkpoint), "--episodes", "2")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("episode")]
+    assert len(lines) == 2 and all("distinct states" in line for line in lines)
+
+
+def test_probe_reward_ground_truth_follows_the_rules():
+    """Every bump the probe records is a move off the grid or into another shape, and every goal a move into the
+    cross; the other moves are plain steps."""
+    _, true_r = probe_reward.test_states(20)
+    rng = np.random.default_rng(1)
+    for i in range(20):  # rebuild each test state as test_states does
+        env = make_env("Shapes2D")
+        env.reset(seed=50_000 + i)
+        for _ in range(rng.integers(0, 30)):
+            if env.step(int(rng.integers(16)))[2]:
+                env.reset(seed=60_000 + i)
+        pos = env.unwrapped._pos
+        for a in range(16):
+            obj, d = divmod(a, 4)
+            new = pos[obj] + DIRECTIONS[d]
+            hit = [j for j in range(5) if j != obj and (pos[j] == new).all()]
+            off = pos[obj, 0] >= 0 and not ((0 <= new) & (new < GRID)).all()
+            kind = "plain" if pos[obj, 0] < 0 else "bump" if off or (hit and hit[0] != 4) else \
+                "goal" if hit else "plain"
+            assert {"bump": -0.11, "goal": 0.99, "plain": -0.01}[kind] == pytest.approx(float(true_r[i, a]))
 
 
 @pytest.mark.skipif(importlib.util.find_spec("sheeprl") is not None, reason="sheeprl is installed")
 def test_bench_dreamerv3_names_the_missing_package():
-    proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "bench_dreamerv3.py"), "--steps", "1"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    proc = run("bench_dreamerv3.py", "--steps", "1", timeout=120)
     assert proc.returncode != 0
     assert "pip install sheeprl" in proc.stderr
