@@ -6,8 +6,14 @@ plays the first N evaluation episodes (seeds 10_000 + i, as selfplay.evaluate) w
 search and prints, per episode: return, goals, bumps, distinct states, and the period of the loop it ends in.
 
     python benchmarks/trace_eval.py runs/S2D_v8_rr125_s1/checkpoint.pt --episodes 10
+    python benchmarks/trace_eval.py runs/S2D_v8_rr125_s0/checkpoint.pt --episodes 4 --explain
+
+--explain also prints, at each episode's first repeated state, what the net believes of every action beside the
+truth: the true reward r and the predicted one, the net's value of the true next state and of the model's next
+state, the true one-step Q (r + discount * V(true next state)), the search's completed Q, and the policy prior.
 """
 import argparse
+import copy
 
 import torch
 
@@ -21,6 +27,7 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoint", help="a train.py checkpoint of a Shapes2D --slots oracle run")
     p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--explain", action="store_true", help="per-action table at the first repeated state")
     a = p.parse_args()
     torch.set_num_threads(1)
     net, cfg, _ = load_net(a.checkpoint)
@@ -31,10 +38,15 @@ def main():
         env = make_env("Shapes2D")
         obs, info = env.reset(seed=10_000 + i)
         states, ret, goals, bumps, done = [], 0.0, 0, 0, False
+        explained = not a.explain
         while not done:
             states.append(env.unwrapped._pos.tobytes())
             x = oracle_slots(obs[None], info["segmentation"][None], ORACLE_OBJECTS["Shapes2D"])
-            action = int(run_search(net, x, cfg, evaluation=True, gen=gen).action)
+            out = run_search(net, x, cfg, evaluation=True, gen=gen)
+            action = int(out.action)
+            if not explained and states[-1] in states[:-1]:
+                explain(net, cfg, env, x, out, f"episode {i}, step {len(states) - 1}")
+                explained = True
             obs, r, term, trunc, info = env.step(action)
             ret, goals, bumps, done = ret + r, goals + (r > GOAL_REWARD / 2), bumps + (r < -0.05), term or trunc
         last = states[-1]
@@ -42,6 +54,26 @@ def main():
         print(f"episode {i}: return {ret:+.2f}, {goals} goals, {bumps} bumps, {len(states)} steps, "
               f"{len(set(states))} distinct states, " + (f"ends in a loop of period {period}" if period else
                                                         "success" if term else "no short loop at the end"))
+
+
+def explain(net, cfg, env, x, out, where: str):
+    """What the net believes of every action at state x, beside the env's truth (one step, from copies of env)."""
+    def value(o, inf, terminal):
+        slots = oracle_slots(o[None], inf["segmentation"][None], ORACLE_OBJECTS["Shapes2D"])
+        return 0.0 if terminal else net.initial_inference(slots).value.item()
+
+    root = net.initial_inference(x)
+    A = root.policy.shape[-1]
+    model = net.recurrent_inference(root.state.expand(A, *root.state.shape[1:]), torch.arange(A))
+    prior = torch.softmax(root.policy[0], -1)
+    print(f"{where}: repeated state, V(s) {root.value.item():+.3f}, chosen action {int(out.action)}")
+    print("  action  r      r_hat  V(s' true) V(s' model) Q true  completed Q  prior")
+    for act in range(A):
+        e = copy.deepcopy(env)
+        o, r, term, _, inf = e.step(act)
+        v = value(o, inf, term)
+        print(f"  {act:6d} {r:+.3f} {model.reward[act].item():+.3f} {v:+10.3f} {model.value[act].item():+11.3f} "
+              f"{r + cfg.discount * v:+.3f} {out.completed_q[0, act].item():+11.3f}  {prior[act].item():.3f}")
 
 
 if __name__ == "__main__":

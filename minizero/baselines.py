@@ -43,7 +43,7 @@ import torch.nn as nn
 
 from minizero.common import configure_cpu, pick_device
 from minizero.selfplay import ORACLE_OBJECTS, oracle_slots
-from minizero.train import make_envs, write_csv  # the same env options and CSV format as ObjectZero's runs
+from minizero.train import SHIPPED_SLOTS, make_envs, write_csv  # the same env options and CSV format as ObjectZero's runs
 
 try:
     from stable_baselines3 import PPO
@@ -68,7 +68,7 @@ class Config:
     run_dir: str = ""
     """Where progress.csv and model.zip go; default runs/<env>_ocrl_s<seed>."""
     slots_checkpoint: str = ""
-    """Frozen slots extractor; default data/slots/<env>_slate.pt (BlockLifting: _dinosaur.pt), as train.py."""
+    """Frozen slots extractor; default: the env's entry in train.py's SHIPPED_SLOTS (the same slots as ObjectZero)."""
     slots: str = "learned"
     """learned (the frozen extractor above) | oracle (ground-truth object slots from the simulator's masks,
     selfplay.oracle_slots: the same diagnostic upper bound as train.py's --slots oracle)."""
@@ -126,6 +126,8 @@ GRID = {"lr": [1e-4, 3e-4, 1e-3], "n_steps": [128, 512], "batch_size": [32, 128]
 
 
 def validate(cfg: Config) -> Config:
+    if cfg.env not in SHIPPED_SLOTS:
+        raise ValueError(f"unknown environment {cfg.env!r}; valid names: {', '.join(SHIPPED_SLOTS)}")
     for name in ("env_steps", "num_envs", "n_steps", "n_epochs", "eval_interval", "eval_episodes", "d_model"):
         if getattr(cfg, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
@@ -139,9 +141,8 @@ def validate(cfg: Config) -> Config:
         raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned or oracle")
     if cfg.slots == "oracle":
         return cfg
-    if not cfg.slots_checkpoint:  # the paper: SLATE, DINOSAUR for Block Lifting (as train.py)
-        model = "dinosaur" if cfg.env == "BlockLifting" else "slate"
-        cfg.slots_checkpoint = os.path.join("data", "slots", f"{cfg.env}_{model}.pt")
+    if not cfg.slots_checkpoint:
+        cfg.slots_checkpoint = SHIPPED_SLOTS[cfg.env]
     if not os.path.exists(cfg.slots_checkpoint):
         raise FileNotFoundError(f"slots checkpoint {cfg.slots_checkpoint!r} not found; pretrain one with "
                                 f"`python minizero/slots.py pretrain --env {cfg.env}` or pass --slots-checkpoint PATH")

@@ -52,6 +52,21 @@ def test_trace_eval_prints_one_line_per_episode(tiny_checkpoint):
     assert len(lines) == 2 and all("distinct states" in line for line in lines)
 
 
+def test_trace_eval_explain_prints_every_action_at_the_first_repeated_state(tiny_checkpoint):
+    """100 noise-free steps on a 5x5 grid revisit a state, so each episode gets one table: a row per action, whose
+    true reward is a step, a bump or a goal, and whose true Q is r + discount * V(true next state)."""
+    proc = run("trace_eval.py", str(tiny_checkpoint), "--episodes", "1", "--explain")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.splitlines()
+    head = next(k for k, line in enumerate(lines) if "repeated state" in line)
+    rows = [line.split() for line in lines[head + 2: head + 2 + 16]]
+    assert [int(r[0]) for r in rows] == list(range(16))
+    for r in rows:
+        reward, v_true, q_true = float(r[1]), float(r[3]), float(r[5])
+        assert min(abs(reward - x) for x in (-0.01, -0.11, 0.99)) < 1e-6
+        assert abs(q_true - (reward + 0.99 * v_true)) < 2e-3
+
+
 def test_probe_reward_ground_truth_follows_the_rules():
     """Every bump the probe records is a move off the grid or into another shape, and every goal a move into the
     cross; the other moves are plain steps."""
