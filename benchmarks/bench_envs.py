@@ -1,4 +1,5 @@
-"""Environment speed (steps/s, uniform random actions) and ObjectReaching's random-policy success rate.
+"""Environment speed (steps/s, uniform random actions), ObjectReaching's random-policy success rate, and the
+random policy's return on the evaluation episodes of BlockLifting and Shapes2D (the reference of every curve).
 
     python benchmarks/bench_envs.py                              # all envs, 64 and 128 px
     python benchmarks/bench_envs.py --envs BlockLifting          # one env
@@ -84,12 +85,35 @@ def reaching_success_rate(episodes: int, seed: int = 0) -> dict:
             "mean_length": float(np.mean(lengths))}
 
 
+def random_policy_return(name: str, episodes: int = 30) -> dict:
+    """Uniform random actions on the evaluation episodes (seeds 10_000 + i, as selfplay.evaluate; episode i draws
+    its actions from default_rng(i)). Success is the last step's info["is_success"], as the evaluation counts it."""
+    env = E.make_env(name, segmentation=False) if name == "BlockLifting" else E.make_env(name)
+    space = env.action_space
+    returns, success = [], []
+    for i in range(episodes):
+        env.reset(seed=10_000 + i)
+        rng, ret, done = np.random.default_rng(i), 0.0, False
+        while not done:
+            a = int(rng.integers(space.n)) if hasattr(space, "n") else rng.uniform(space.low, space.high).astype(np.float32)
+            _, r, term, trunc, info = env.step(a)
+            ret, done = ret + r, term or trunc
+        returns.append(ret)
+        success.append(bool(info.get("is_success", False)))
+    env.close()
+    returns = np.array(returns)
+    return {"episodes": episodes, "return": float(returns.mean()), "se": float(returns.std() / np.sqrt(episodes)),
+            "success": float(np.mean(success))}
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--envs", nargs="+", default=list(E.ENVS))
     parser.add_argument("--sizes", nargs="+", type=int, default=[64, 128])
     parser.add_argument("--seconds", type=float, default=4.0, help="timing window per cell")
     parser.add_argument("--episodes", type=int, default=300, help="ObjectReaching random-policy episodes")
+    parser.add_argument("--eval-episodes", type=int, default=30,
+                        help="random-policy return on the evaluation seeds of BlockLifting and Shapes2D (0: skip)")
     args = parser.parse_args()
     print(f"load average before: {os.getloadavg()[0]:.2f}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}, "
           f"cpus={os.cpu_count()}")
@@ -112,6 +136,11 @@ def main():
         print(f"\nObjectReaching uniform random policy over {s['episodes']} episodes: success {s['success']:.3f}, "
               f"distractor touched first {s['distractor']:.3f}, timed out {1 - s['success'] - s['distractor']:.3f}, "
               f"mean length {s['mean_length']:.1f} steps ({time.perf_counter() - t:.0f} s)")
+    for name in [n for n in ("BlockLifting", "Shapes2D") if n in args.envs and args.eval_episodes > 0]:
+        t = time.perf_counter()
+        s = random_policy_return(name, args.eval_episodes)
+        print(f"{name} uniform random policy on the {s['episodes']} evaluation episodes: return {s['return']:.2f} "
+              f"+- {s['se']:.2f} (SE), success {s['success']:.3f} ({time.perf_counter() - t:.0f} s)")
     print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 

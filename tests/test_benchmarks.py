@@ -13,6 +13,7 @@ from minizero.envs import DIRECTIONS, GRID, make_env
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+import bench_envs  # noqa: E402
 import probe_reward  # noqa: E402
 
 TINY = ["--env", "Shapes2D", "--slots", "oracle", "--num-envs", "2", "--num-simulations", "4", "--num-candidates",
@@ -94,3 +95,10 @@ def test_bench_dreamerv3_names_the_missing_package():
     proc = run("bench_dreamerv3.py", "--steps", "1", timeout=120)
     assert proc.returncode != 0
     assert "pip install sheeprl" in proc.stderr
+
+
+def test_random_policy_return_reproduces_the_shapes2d_reference():
+    """The random-policy reference every Shapes2D curve is read against: -1.11 +- 0.34 (SE), success 0.067, on the
+    30 evaluation episodes (data/results/README.md). A change to the env's rules or its seeding moves it."""
+    s = bench_envs.random_policy_return("Shapes2D", 30)
+    assert abs(s["return"] - (-1.107)) < 1e-3 and abs(s["success"] - 2 / 30) < 1e-9
