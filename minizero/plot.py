@@ -87,7 +87,8 @@ def figure2(results: dict, path: str | None = None, metrics=tuple(METRICS), num:
                          "(train.py / baselines.py progress.csv); run some first or pass --results DIR")
     envs = list(results)
     methods = _ordered({m for e in envs for m in results[e]}, METHOD_ORDER)
-    colors = {m: plt.cm.tab10(i % 10) for i, m in enumerate(methods)}  # one colour per method in every panel
+    cmap = plt.cm.tab10 if len(methods) <= 10 else plt.cm.tab20  # one colour per method in every panel
+    colors = {m: cmap(i % cmap.N) for i, m in enumerate(methods)}
     fig, axes = plt.subplots(len(metrics), len(envs), figsize=(4.2 * len(envs), 3.0 * len(metrics)), squeeze=False)
     for j, env in enumerate(envs):
         for i, key in enumerate(metrics):

@@ -91,6 +91,16 @@ def test_same_method_same_colour_in_every_panel(results):
     plt.close(fig)
 
 
+def test_twelve_methods_get_twelve_colours(tmp_path):
+    """More methods than tab10 has colours: none may share one (the README's figure plots 12)."""
+    for i in range(12):
+        write_run(tmp_path / "Shapes2D" / f"method{i:02d}" / "seed0.csv", [0, 100], [0.0, 0.1 * i], [0.0, i])
+    fig = plot.figure2(plot.load_results(str(tmp_path)))
+    colours = {ln.get_label().split(" ")[0]: ln.get_color() for ln in fig.axes[0].get_lines()}
+    assert len(colours) == 12 and len({tuple(c) for c in colours.values()}) == 12
+    plt.close(fig)
+
+
 def test_cli_writes_a_png_and_refuses_an_empty_folder(results, tmp_path):
     root, _ = results
     out = tmp_path / "fig" / "fig2.png"
