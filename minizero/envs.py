@@ -30,6 +30,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import argparse
 import atexit
 import contextlib
+import logging
 import math
 import sys
 import tempfile
@@ -315,6 +316,8 @@ class BlockLiftingEnv(gym.Env):
         import robosuite
         from robosuite.controllers import load_part_controller_config
         from robosuite.controllers.composite.composite_controller_factory import refactor_composite_controller_config
+        from robosuite.utils.log_utils import ROBOSUITE_DEFAULT_LOGGER
+        ROBOSUITE_DEFAULT_LOGGER.setLevel(logging.WARNING)  # not one "Loading controller configuration" line per env
         self._mj, self.size, self.segmentation, self.render_mode = mujoco, size, segmentation, render_mode
         controller = refactor_composite_controller_config(
             load_part_controller_config(default_controller="OSC_POSITION"), "Panda", ["right"])
