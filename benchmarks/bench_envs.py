@@ -95,7 +95,8 @@ def random_policy_return(name: str, episodes: int = 30) -> dict:
         env.reset(seed=10_000 + i)
         rng, ret, done = np.random.default_rng(i), 0.0, False
         while not done:
-            a = int(rng.integers(space.n)) if hasattr(space, "n") else rng.uniform(space.low, space.high).astype(np.float32)
+            discrete = hasattr(space, "n")
+            a = int(rng.integers(space.n)) if discrete else rng.uniform(space.low, space.high).astype(np.float32)
             _, r, term, trunc, info = env.step(a)
             ret, done = ret + r, term or trunc
         returns.append(ret)

@@ -43,7 +43,8 @@ import torch.nn as nn
 
 from minizero.common import configure_cpu, pick_device
 from minizero.selfplay import ORACLE_OBJECTS, oracle_slots
-from minizero.train import SHIPPED_SLOTS, make_envs, write_csv  # the same env options and CSV format as ObjectZero's runs
+# the same slots, env options and CSV format as ObjectZero's runs
+from minizero.train import SHIPPED_SLOTS, make_envs, write_csv
 
 try:
     from stable_baselines3 import PPO

@@ -87,8 +87,9 @@ def figure2(results: dict, path: str | None = None, metrics=tuple(METRICS), num:
                          "(train.py / baselines.py progress.csv); run some first or pass --results DIR")
     envs = list(results)
     methods = _ordered({m for e in envs for m in results[e]}, METHOD_ORDER)
-    cmap = plt.cm.tab10 if len(methods) <= 10 else plt.cm.tab20  # one colour per method in every panel
-    colors = {m: cmap(i % cmap.N) for i, m in enumerate(methods)}
+    n = len(methods)  # one colour per method in every panel, distinct however many methods there are
+    colors = {m: plt.cm.tab10(i) if n <= 10 else plt.cm.tab20(i) if n <= 20 else plt.cm.turbo(i / (n - 1))
+              for i, m in enumerate(methods)}
     fig, axes = plt.subplots(len(metrics), len(envs), figsize=(4.2 * len(envs), 3.0 * len(metrics)), squeeze=False)
     for j, env in enumerate(envs):
         for i, key in enumerate(metrics):

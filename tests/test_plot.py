@@ -91,13 +91,15 @@ def test_same_method_same_colour_in_every_panel(results):
     plt.close(fig)
 
 
-def test_twelve_methods_get_twelve_colours(tmp_path):
-    """More methods than tab10 has colours: none may share one (the README's figure plots 12)."""
-    for i in range(12):
-        write_run(tmp_path / "Shapes2D" / f"method{i:02d}" / "seed0.csv", [0, 100], [0.0, 0.1 * i], [0.0, i])
+@pytest.mark.parametrize("n", [12, 25])
+def test_every_method_gets_its_own_colour(tmp_path, n):
+    """More methods than tab10 (the README's figure plots 12) or tab20 (notebook 03 plots every run) has colours:
+    none may share one."""
+    for i in range(n):
+        write_run(tmp_path / "Shapes2D" / f"method{i:02d}" / "seed0.csv", [0, 100], [0.0, 0.01 * i], [0.0, i])
     fig = plot.figure2(plot.load_results(str(tmp_path)))
     colours = {ln.get_label().split(" ")[0]: ln.get_color() for ln in fig.axes[0].get_lines()}
-    assert len(colours) == 12 and len({tuple(c) for c in colours.values()}) == 12
+    assert len(colours) == n and len({tuple(c) for c in colours.values()}) == n
     plt.close(fig)
 
 
