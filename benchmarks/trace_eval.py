@@ -41,7 +41,7 @@ def main():
         explained = not a.explain
         while not done:
             states.append(env.unwrapped._pos.tobytes())
-            x = oracle_slots(obs[None], info["segmentation"][None], ORACLE_OBJECTS["Shapes2D"])
+            x = slots_of(obs, info)
             out = run_search(net, x, cfg, evaluation=True, gen=gen)
             action = int(out.action)
             if not explained and states[-1] in states[:-1]:
@@ -56,12 +56,13 @@ def main():
                                                         "success" if term else "no short loop at the end"))
 
 
+def slots_of(obs, info) -> torch.Tensor:
+    """One Shapes2D observation -> its ground-truth slots [1, N, 11], what an oracle run's net reads."""
+    return oracle_slots(obs[None], info["segmentation"][None], ORACLE_OBJECTS["Shapes2D"])
+
+
 def explain(net, cfg, env, x, out, where: str):
     """What the net believes of every action at state x, beside the env's truth (one step, from copies of env)."""
-    def value(o, inf, terminal):
-        slots = oracle_slots(o[None], inf["segmentation"][None], ORACLE_OBJECTS["Shapes2D"])
-        return 0.0 if terminal else net.initial_inference(slots).value.item()
-
     root = net.initial_inference(x)
     A = root.policy.shape[-1]
     model = net.recurrent_inference(root.state.expand(A, *root.state.shape[1:]), torch.arange(A))
@@ -71,7 +72,7 @@ def explain(net, cfg, env, x, out, where: str):
     for act in range(A):
         e = copy.deepcopy(env)
         o, r, term, _, inf = e.step(act)
-        v = value(o, inf, term)
+        v = 0.0 if term else net.initial_inference(slots_of(o, inf)).value.item()
         print(f"  {act:6d} {r:+.3f} {model.reward[act].item():+.3f} {v:+10.3f} {model.value[act].item():+11.3f} "
               f"{r + cfg.discount * v:+.3f} {out.completed_q[0, act].item():+11.3f}  {prior[act].item():.3f}")
 
