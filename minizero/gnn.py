@@ -177,6 +177,10 @@ class NetConfig:
     """ObjectZero: 'full' (paper: all j != i) or 'knn' (each slot's knn_k nearest slots)"""
     knn_k: int = 4
     """ObjectZero: neighbours per slot when edges='knn'"""
+    head_width: int = 0
+    """ObjectZero: node output width of the reward / value / policy head GNNs, the layer that is ReLU'd and summed
+    over slots; 0 = slot_dim (OZ-fork, D = 192). With 11-dim oracle slots that is an 11-unit bottleneck, and on
+    ObjectReaching all but 1-4 of its units died (data/results/README.md, session 6)"""
     image_size: int = 64
     """Monolithic: observation height = width (a multiple of 16)"""
     in_channels: int = 3
@@ -349,10 +353,11 @@ class GNN(nn.Module):
 class GNNHead(nn.Module):
     """Invariant head (eq. 5, OZ-fork OCSupportNetwork): GNN, ReLU, sum over slots, Linear."""
 
-    def __init__(self, slot_dim, hidden, out_dim, edges="full", knn_k=4, zero_init=True, action_dim=0):
+    def __init__(self, slot_dim, hidden, out_dim, edges="full", knn_k=4, zero_init=True, action_dim=0, width=0):
         super().__init__()
-        self.gnn = GNN(slot_dim, hidden, slot_dim, action_dim, edges=edges, knn_k=knn_k)  # node out = D (OZ-fork)
-        self.out = nn.Linear(slot_dim, out_dim)  # the paper's "MLP" is one Linear in OZ-fork
+        width = width or slot_dim  # node out = D (OZ-fork) unless set
+        self.gnn = GNN(slot_dim, hidden, width, action_dim, edges=edges, knn_k=knn_k)
+        self.out = nn.Linear(width, out_dim)  # the paper's "MLP" is one Linear in OZ-fork
         if zero_init:
             nn.init.zeros_(self.out.weight)
             nn.init.zeros_(self.out.bias)
@@ -369,6 +374,7 @@ class ObjectZeroNet(_ZeroNet):
         self.config = c = config
         kw = dict(edges=c.edges, knn_k=c.knn_k)
         self.dynamics_gnn = GNN(c.slot_dim, c.hidden, c.slot_dim, action_dim=c.action_size, **kw)
+        kw["width"] = c.head_width
         self.reward_head = GNNHead(c.slot_dim, c.hidden, c.reward_support.num_bins, zero_init=c.zero_init_heads,
                                    action_dim=c.action_size if c.reward_from == "transition" else 0, **kw)
         # EZ-V2 zero-inits the value output only for discrete actions; zero_init_value extends it to continuous

@@ -110,6 +110,8 @@ class Config:
     """ObjectZero reward GNN input: next (the paper: predicted next slots) | transition (current slots + action,
     MuZero's g(s, a)); '' = transition for Shapes2D, whose bump and goal rewards the next state does not show,
     next otherwise."""
+    head_width: int = 0
+    """ObjectZero: node output width of the head GNNs (ReLU'd, summed over slots); 0 = slot size (OZ-fork)."""
     residual_dynamics: bool = False
     """ObjectZero: the dynamics GNN predicts each slot's change (C-SWM) instead of the next slots (paper eq. 4)."""
     wide_scale: float = 3.0
@@ -188,6 +190,8 @@ def validate(cfg: Config) -> Config:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
     if cfg.num_candidates < 2 and cfg.num_simulations > 1:
         raise ValueError("--num-candidates must be >= 2 for a search with several simulations")
+    if cfg.head_width < 0:
+        raise ValueError(f"--head-width must be >= 0 (0 = the slot size), got {cfg.head_width}")
     if not cfg.reward_from:
         cfg.reward_from = "transition" if cfg.env == "Shapes2D" and cfg.agent == "objectzero" else "next"
     if cfg.reward_from not in ("next", "transition"):
@@ -222,7 +226,7 @@ def net_config(cfg: Config, env, observer: Observer) -> gnn.NetConfig:
     value_support = gnn.Support(-cfg.value_max, cfg.value_max, 51)
     return gnn.NetConfig(arch="objectzero" if cfg.agent == "objectzero" else "monolithic",
                          value_support=value_support, zero_init_heads=cfg.zero_init_heads, reward_from=cfg.reward_from,
-                         residual_dynamics=cfg.residual_dynamics, **kw)
+                         residual_dynamics=cfg.residual_dynamics, head_width=cfg.head_width, **kw)
 
 
 # ----------------------------------------------------------------------------------------------

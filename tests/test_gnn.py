@@ -287,6 +287,20 @@ def test_config_round_trips_through_plain_dict():
     again.load_state_dict(net.state_dict())
 
 
+def test_head_width_sets_the_summed_layer_and_keeps_old_checkpoints_loadable():
+    torch.manual_seed(3)
+    wide = ObjectZeroNet(oz_config(4, continuous=True, head_width=48))
+    for head in (wide.reward_head, wide.value_head, wide.policy_head):
+        assert head.out.in_features == 48 and head.gnn.node_mlp[-1].out_features == 48
+    slots, a = torch.randn(2, 4, D), random_action(wide.config, 2)
+    perm = torch.tensor([2, 0, 3, 1])
+    x, y = wide.recurrent_inference(slots, a), wide.recurrent_inference(slots[:, perm], a)
+    torch.testing.assert_close(x.value_logits, y.value_logits, atol=1e-5, rtol=0)  # still invariant
+    old = oz_config(4).to_dict()
+    del old["head_width"]  # a checkpoint written before the field existed: heads as wide as a slot (OZ-fork)
+    assert make_net(old).value_head.out.in_features == D
+
+
 # ---------------------------------------------------------------- learning signal
 
 def test_value_head_fits_targets():

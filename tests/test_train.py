@@ -105,7 +105,7 @@ def test_same_seed_same_first_losses(tmp_path):
 def test_bad_cli_values_are_refused(tmp_path):
     for args, needle in [(["--agent", "alphazero"], "--agent"), (["--preset", "gpu"], "--preset"),
                          (["--env-steps", "0"], "--env-steps"), (["--env", "Pong"], "ObjectReaching"),
-                         (["--eval-only"], "--resume")]:
+                         (["--eval-only"], "--resume"), (["--head-width", "-1"], "--head-width")]:
         proc = subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir",
                                str(tmp_path)] + args, cwd=ROOT, capture_output=True, text=True, timeout=120)
         assert proc.returncode != 0 and needle in proc.stderr, (args, proc.stderr[-1500:])
