@@ -263,6 +263,22 @@ class ObjectReachingEnv(gym.Env):
         obs, info = self._observe(success)
         return obs, reward, touched_any, (not touched_any) and self._t >= self.max_steps, info
 
+    def peek(self, action, observe: bool = False):
+        """What step(action) would bring, without taking it: (reward, touched target, touched any cube), plus the
+        (obs, info) it would show when observe=True. The physics state is saved and restored, so the episode goes
+        on as if nothing happened. For planners and probes that ask the true simulator (benchmarks/probe_reaching.py)."""
+        p, t, last = self._p, self._t, self._last
+        saved = p.saveState()
+        try:
+            out = self._simulate(action)
+            if observe:
+                out = out + self._observe(out[1])
+        finally:
+            p.restoreState(saved)
+            p.removeState(saved)
+            self._t, self._last = t, last
+        return out
+
     def tip_position(self) -> np.ndarray:
         """Fingertip world position [3] from the simulator."""
         return np.array(self._p.getLinkState(self._finger, self._tip_link, computeForwardKinematics=True)[4])

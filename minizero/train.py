@@ -76,7 +76,9 @@ class Config:
     discount: float = 0.99
     """Per env step (EZ-V2 DMC)."""
     optimizer: str = "adam"
-    """adam | sgd (EZ-V2/OZ-fork: SGD momentum 0.9, wd 1e-4, 1% warm-up)."""
+    """adam | adamw | sgd (EZ-V2/OZ-fork: SGD momentum 0.9, wd 1e-4, 1% warm-up). adam adds the weight decay to
+    the gradient, and Adam's step is nearly the same size whatever the gradient's scale: where the data's gradient is
+    weaker than wd * w, each weight shrinks by ~lr per update. adamw decays weights apart from the step."""
     lr: float = 3e-4
     """Learning rate (OZ-fork SGD: 0.2; Block Lifting 0.02; Adam: 3e-4)."""
     weight_decay: float = 1e-4
@@ -323,7 +325,9 @@ def make_optimizer(net, cfg: Config):
         return torch.optim.SGD(net.parameters(), lr=cfg.lr, momentum=0.9, weight_decay=cfg.weight_decay)
     if cfg.optimizer == "adam":
         return torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    raise ValueError(f"--optimizer {cfg.optimizer!r} is not known; choose adam or sgd")
+    if cfg.optimizer == "adamw":
+        return torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    raise ValueError(f"--optimizer {cfg.optimizer!r} is not known; choose adam, adamw or sgd")
 
 
 def make_replay(cfg: Config, c: gnn.NetConfig, obs_shape) -> targets.Replay:

@@ -178,6 +178,30 @@ def test_touching_distractor_first_ends_with_zero(seed):
     env.close()
 
 
+def test_peek_predicts_the_step_and_leaves_the_episode_as_it_was():
+    env, twin = make_env("ObjectReaching"), make_env("ObjectReaching")
+    env.reset(seed=3), twin.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        a = rng.uniform(-1, 1, 3).astype(np.float32)
+        for b in rng.uniform(-1, 1, (3, 3)).astype(np.float32):  # peeks at other actions change nothing
+            env.unwrapped.peek(b)
+        r, hit, touched, obs_peek, _ = env.unwrapped.peek(a, observe=True)
+        obs, reward, term, trunc, info = env.step(a)
+        obs2, reward2, *_ = twin.step(a)
+        assert (r, hit) == (reward, info["is_success"]) and touched == term
+        np.testing.assert_array_equal(obs_peek, obs)
+        np.testing.assert_array_equal(obs, obs2)               # the peeked env follows the untouched twin
+        if term:
+            break
+    # the IK action for the target takes ~10 steps to get there: 40 peeks never arrive, 40 steps do
+    env.reset(seed=0)
+    a = _action_for(E.finger_ik(env.unwrapped._cube_pos[env.unwrapped._target]))
+    assert not any(env.unwrapped.peek(a)[1] for _ in range(40))
+    assert any(env.step(a)[4]["is_success"] for _ in range(40))
+    env.close(), twin.close()
+
+
 def test_object_reaching_truncates_at_125_steps():
     env = make_env("ObjectReaching")
     env.reset(seed=0)

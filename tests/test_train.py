@@ -111,6 +111,25 @@ def test_bad_cli_values_are_refused(tmp_path):
         assert proc.returncode != 0 and needle in proc.stderr, (args, proc.stderr[-1500:])
 
 
+def test_adamw_keeps_the_weights_that_adam_s_coupled_decay_erases():
+    """Where the data's gradient is much weaker than wd * w (a head on a reward that is almost always 0), Adam's
+    coupled L2 shrinks every weight by ~lr per step; AdamW's decoupled decay barely touches it."""
+    kept = {}
+    for name in ("adam", "adamw"):
+        torch.manual_seed(0)
+        layer = torch.nn.Linear(8, 8)
+        w0 = layer.weight.detach().abs().mean()
+        opt = train.make_optimizer(layer, train.parse_config(["--optimizer", name, "--lr", "1e-3"]))
+        x = torch.randn(64, 8)
+        for _ in range(400):
+            loss = 1e-9 * (layer(x) * torch.randn(64, 8)).mean()  # a faint data gradient, no direction
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        kept[name] = float(layer.weight.detach().abs().mean() / w0)
+    assert kept["adam"] < 0.2 and kept["adamw"] > 0.99, kept
+
+
 def test_missing_slots_checkpoint_names_the_fix(tmp_path):
     cfg = train.parse_config(["--env", "Shapes2D", "--slots-checkpoint", str(tmp_path / "none.pt"),
                               "--run-dir", str(tmp_path)])

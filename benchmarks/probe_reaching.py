@@ -1,0 +1,142 @@
+"""What limits ObjectReaching? One-step search with the true simulator, and what a run's model knows. Issue 6.
+
+ObjectReaching's only reward is 1 for touching the blue cube; touching one of the three others first ends the
+episode with 0. So a one-step search whose model knows two things, "this action touches the target" and "this one
+touches a distractor", already plays well. Part 1 measures that ceiling with the true simulator
+(`ObjectReachingEnv.peek`), on the evaluation episodes (seeds 10_000 + i), for M uniform candidate actions a step:
+- random: one uniform action a step (the reference, 0.257 over 300 episodes in benchmarks/RESULTS.md);
+- ik: straight to the target's inverse kinematics, through whatever lies on the way;
+- greedy: a candidate that touches the target if there is one, else the first candidate;
+- greedy-safe: the same, else a candidate that touches nothing.
+Part 2 asks the same of a train.py checkpoint (--slots oracle): for the same kind of candidates it prints the
+model's predicted reward, value of the predicted next state and Q = r + discount * V, per true outcome (target,
+distractor, nothing), how well Q ranks them (AUC), how many units of each head are ever active over replay states
+(the heads sum ReLU units over slots), and the return of "greedy on the model's Q".
+
+    python benchmarks/probe_reaching.py --planners --episodes 100
+    python benchmarks/probe_reaching.py runs/OR_x/checkpoint.pt --episodes 30
+"""
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from minizero.envs import make_env
+from minizero.selfplay import ORACLE_OBJECTS, oracle_slots
+from minizero.train import load_checkpoint
+from minizero.worldmodel import load_net
+
+OUTCOMES = ("nothing", "distractor", "target")
+
+
+def outcome(env, action) -> int:
+    """0 touches nothing, 1 a distractor, 2 the target (what env.step(action) would do)."""
+    _, hit, touched = env.unwrapped.peek(action)
+    return 2 if hit else 1 if touched else 0
+
+
+def planner_action(name: str, env, rng, m: int) -> np.ndarray:
+    u = env.unwrapped
+    if name == "random":
+        return rng.uniform(-1, 1, 3)
+    if name == "ik":
+        from minizero.envs import JOINT_HIGH, JOINT_LOW, finger_ik
+        q = finger_ik(u._cube_pos[u._target], q0=u.joint_positions())
+        return 2 * (q - JOINT_LOW) / (JOINT_HIGH - JOINT_LOW) - 1
+    cands = rng.uniform(-1, 1, (m, 3))
+    res = [outcome(env, a) for a in cands]
+    pick = [i for i, o in enumerate(res) if o == 2] or ([i for i, o in enumerate(res) if o == 0]
+                                                        if name == "greedy-safe" else [])
+    return cands[pick[0] if pick else 0]
+
+
+def play(choose, episodes: int) -> dict:
+    """Success rate and mean length over the evaluation episodes of a policy choose(env, obs, info) -> action."""
+    env, success, lengths = make_env("ObjectReaching"), 0, []
+    for ep in range(episodes):
+        obs, info = env.reset(seed=10_000 + ep)
+        for t in range(1, 126):
+            obs, _, term, trunc, info = env.step(np.asarray(choose(env, obs, info), dtype=np.float32))
+            if term or trunc:
+                break
+        success, lengths = success + info["is_success"], lengths + [t]
+    env.close()
+    return dict(success=success / episodes, mean_length=float(np.mean(lengths)))
+
+
+def auc(pos: torch.Tensor, neg: torch.Tensor) -> float:
+    """P(a positive scores above a negative), ties count half."""
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    d = pos[:, None] - neg[None]
+    return float((d > 0).float().mean() + 0.5 * (d == 0).float().mean())
+
+
+@torch.no_grad()
+def alive_units(net, path: str, n: int = 512) -> dict:
+    """Head units (the ReLU'd node outputs summed over slots) active on at least one of n replay states."""
+    R = load_checkpoint(path)["replay"]
+    x = R["obs"][torch.randint(0, R["size"], (n,), generator=torch.Generator().manual_seed(0))]
+    out = {}
+    for name in ("reward_head", "value_head", "policy_head"):
+        head = getattr(net, name)
+        if name == "reward_head" and net.config.reward_from == "transition":
+            continue  # needs actions; the next-state reward head reads slots alone
+        pre = head.gnn(x)  # [n, K, width]
+        out[name] = f"{int((pre > 0).flatten(0, 1).any(0).sum())}/{pre.shape[-1]}"
+    return out
+
+
+@torch.no_grad()
+def probe_model(path: str, episodes: int, m: int):
+    net, cfg, counters = load_net(path)
+    if cfg.env != "ObjectReaching" or cfg.slots != "oracle":
+        raise SystemExit(f"{path}: this probe reads oracle slots, so it needs an ObjectReaching --slots oracle run")
+    net.eval()
+    rng, stats = np.random.default_rng(0), {k: [] for k in ("label", "r", "v", "q")}
+
+    def choose(env, obs, info):  # greedy on the model's Q over m uniform candidates; logs the truth beside it
+        x = oracle_slots(obs[None], info["segmentation"][None], ORACLE_OBJECTS["ObjectReaching"])
+        cands = torch.tensor(rng.uniform(-1, 1, (m, 3)), dtype=torch.float32)
+        root = net.initial_inference(x)
+        out = net.recurrent_inference(root.state.expand(m, *root.state.shape[1:]), cands)
+        q = out.reward + cfg.discount * out.value
+        stats["label"].append(torch.tensor([outcome(env, a.numpy()) for a in cands]))
+        stats["r"].append(out.reward), stats["v"].append(out.value), stats["q"].append(q)
+        return cands[int(q.argmax())].numpy()
+
+    result = play(choose, episodes)
+    s = {k: torch.cat(v) for k, v in stats.items()}
+    lab = s["label"]
+    print(f"{path} ({counters['env_steps']} env steps, {counters['updates']} updates): greedy on the model's Q "
+          f"succeeds {result['success']:.2f}; head units ever active {alive_units(net, path)}")
+    for i, name in enumerate(OUTCOMES):
+        sel = lab == i
+        print(f"  touches {name:10s} {int(sel.sum()):6d} candidates: r_hat {s['r'][sel].mean():+.3f}  "
+              f"V(s' model) {s['v'][sel].mean():+.3f}  Q {s['q'][sel].mean():+.3f}")
+    print(f"  AUC target > others by Q {auc(s['q'][lab == 2], s['q'][lab != 2]):.3f} (by r_hat "
+          f"{auc(s['r'][lab == 2], s['r'][lab != 2]):.3f}); nothing > distractor by Q "
+          f"{auc(s['q'][lab == 0], s['q'][lab == 1]):.3f}; std of r_hat {s['r'].std():.4f}, of V {s['v'].std():.4f}")
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoints", nargs="*", help="train.py checkpoints (ObjectReaching, --slots oracle)")
+    p.add_argument("--planners", action="store_true", help="part 1: the true-simulator planners")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--candidates", type=int, default=16, help="uniform candidate actions per step")
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    if a.planners:
+        for name in ("random", "ik", "greedy", "greedy-safe"):
+            rng, t0 = np.random.default_rng(0), time.perf_counter()
+            r = play(lambda env, obs, info: planner_action(name, env, rng, a.candidates), a.episodes)
+            print(f"{name:12s} success {r['success']:.2f}  mean length {r['mean_length']:5.1f}  "
+                  f"({a.episodes} episodes, {a.candidates} candidates, {time.perf_counter() - t0:.0f} s)", flush=True)
+    for path in a.checkpoints:
+        probe_model(path, a.episodes, a.candidates)
+
+
+if __name__ == "__main__":
+    main()
