@@ -12,9 +12,13 @@ Part 2 asks the same of a train.py checkpoint (--slots oracle): for the same kin
 model's predicted reward, value of the predicted next state and Q = r + discount * V, per true outcome (target,
 distractor, nothing), how well Q ranks them (AUC), how many units of each head are ever active over replay states
 (the heads sum ReLU units over slots), and the return of "greedy on the model's Q".
+Part 3 (--touch-info N) asks whether the oracle slots hold the answer at all: N states with the fingertip put (by
+inverse kinematics) at random points within 5 cm of the target cube's centre, labelled touching or not; a 2-layer
+MLP fitted on 3/4 of them separates the rest by held-out AUC.
 
     python benchmarks/probe_reaching.py --planners --episodes 100
     python benchmarks/probe_reaching.py runs/OR_x/checkpoint.pt --episodes 30
+    python benchmarks/probe_reaching.py --touch-info 8000
 """
 import argparse
 import time
@@ -120,12 +124,47 @@ def probe_model(path: str, episodes: int, m: int):
           f"{auc(s['q'][lab == 0], s['q'][lab == 1]):.3f}; std of r_hat {s['r'].std():.4f}, of V {s['v'].std():.4f}")
 
 
+def touch_information(n: int, seed: int = 0, steps: int = 4000) -> dict:
+    """Part 3: held-out AUC of an MLP telling touching from not-touching states, from their oracle slots."""
+    from minizero import envs as E
+    env, rng = E.make_env("ObjectReaching").unwrapped, np.random.default_rng(seed)
+    X, Y = [], []
+    for i in range(n):
+        if i % 4 == 0:
+            env.reset(seed=int(rng.integers(2**31)))
+        centre = env._cube_pos[env._target]
+        point = centre + rng.uniform(-0.05, 0.05, 3)
+        point[2] = max(point[2], 0.012)  # not below the floor
+        for j, q in zip(env._joints, E.finger_ik(point, restarts=2, iters=30, seed=i)):
+            env._p.resetJointState(env._finger, j, q, 0.0)
+        obs, info = env._observe(False)
+        X.append(oracle_slots(obs[None], info["segmentation"][None], ORACLE_OBJECTS["ObjectReaching"])[0].flatten())
+        Y.append(float(np.abs(env.tip_position() - centre).mean() < E.REACH_THRESHOLD))
+    env.close()
+    X, Y, cut = torch.stack(X), torch.tensor(Y), 3 * n // 4
+    X = (X - X[:cut].mean(0)) / (X[:cut].std(0) + 1e-6)
+    torch.manual_seed(seed)
+    mlp = torch.nn.Sequential(torch.nn.Linear(X.shape[1], 256), torch.nn.ReLU(), torch.nn.Linear(256, 256),
+                              torch.nn.ReLU(), torch.nn.Linear(256, 1))
+    opt = torch.optim.Adam(mlp.parameters(), 1e-3)
+    for _ in range(steps):
+        i = torch.randint(0, cut, (256,))
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(mlp(X[i])[:, 0], Y[i])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        score, y = mlp(X[cut:])[:, 0], Y[cut:]
+    return dict(states=n, touching=float(Y.mean()), train_loss=loss.item(), heldout_auc=auc(score[y == 1], score[y == 0]))
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoints", nargs="*", help="train.py checkpoints (ObjectReaching, --slots oracle)")
     p.add_argument("--planners", action="store_true", help="part 1: the true-simulator planners")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--candidates", type=int, default=16, help="uniform candidate actions per step")
+    p.add_argument("--touch-info", type=int, default=0, help="part 3 on this many states")
     a = p.parse_args()
     torch.set_num_threads(1)
     if a.planners:
@@ -136,6 +175,10 @@ def main():
                   f"({a.episodes} episodes, {a.candidates} candidates, {time.perf_counter() - t0:.0f} s)", flush=True)
     for path in a.checkpoints:
         probe_model(path, a.episodes, a.candidates)
+    if a.touch_info:
+        r = touch_information(a.touch_info)
+        print(f"touch from oracle slots: {r['states']} states, {r['touching']:.2f} touching; MLP train loss "
+              f"{r['train_loss']:.3f}, held-out AUC {r['heldout_auc']:.3f}")
 
 
 if __name__ == "__main__":

@@ -102,3 +102,50 @@ def test_random_policy_return_reproduces_the_shapes2d_reference():
     30 evaluation episodes (data/results/README.md). A change to the env's rules or its seeding moves it."""
     s = bench_envs.random_policy_return("Shapes2D", 30)
     assert abs(s["return"] - (-1.107)) < 1e-3 and abs(s["success"] - 2 / 30) < 1e-9
+
+
+# ---------------------------------------------------------------- ObjectReaching probe
+
+import probe_reaching  # noqa: E402
+
+
+def test_auc_orders_and_ties():
+    a, b = torch.tensor([2.0, 3.0]), torch.tensor([0.0, 1.0])
+    assert probe_reaching.auc(a, b) == 1.0 and probe_reaching.auc(b, a) == 0.0
+    assert probe_reaching.auc(torch.ones(3), torch.ones(2)) == 0.5
+
+
+@pytest.mark.parametrize("name", ["greedy", "greedy-safe"])
+def test_greedy_planners_take_a_touch_of_the_target_and_the_safe_one_avoids_distractors(name):
+    env = make_env("ObjectReaching")
+    for seed in range(6):
+        env.reset(seed=seed)
+        for _ in range(3):  # a few random steps in, away from the start pose
+            env.step(np.random.default_rng(seed).uniform(-1, 1, 3).astype(np.float32))
+        a = probe_reaching.planner_action(name, env, np.random.default_rng(seed), 16)
+        cands = np.random.default_rng(seed).uniform(-1, 1, (16, 3))  # the same draw the planner made
+        outcomes = [probe_reaching.outcome(env, c) for c in cands]
+        chosen = probe_reaching.outcome(env, a)
+        if 2 in outcomes:
+            assert chosen == 2
+        elif name == "greedy-safe" and 0 in outcomes:
+            assert chosen == 0
+    env.close()
+
+
+def test_probe_reaching_scores_an_oracle_run_and_refuses_other_runs(tiny_checkpoint, tmp_path):
+    d = tmp_path / "or"
+    args = [a if a != "Shapes2D" else "ObjectReaching" for a in TINY]
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir", str(d)] + args,
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    proc = run("probe_reaching.py", str(d / "checkpoint.pt"), "--episodes", "1", "--candidates", "4")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "greedy on the model's Q" in proc.stdout and proc.stdout.count("candidates: r_hat") == 3
+    proc = run("probe_reaching.py", str(tiny_checkpoint), "--episodes", "1")
+    assert proc.returncode != 0 and "ObjectReaching --slots oracle" in proc.stderr
+
+
+def test_touch_information_states_hold_both_classes():
+    r = probe_reaching.touch_information(24, steps=20)
+    assert 0.0 < r["touching"] < 1.0 and 0.0 <= r["heldout_auc"] <= 1.0
