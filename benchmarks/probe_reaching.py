@@ -6,6 +6,8 @@ touches a distractor", already plays well. Part 1 measures that ceiling with the
 (`ObjectReachingEnv.peek`), on the evaluation episodes (seeds 10_000 + i), for M uniform candidate actions a step:
 - random: one uniform action a step (the reference, 0.257 over 300 episodes in benchmarks/RESULTS.md);
 - ik: straight to the target's inverse kinematics, through whatever lies on the way;
+- hover: inverse kinematics to 9 cm above the target until the tip is there, then straight down (a scripted
+  policy that needs only the target's position, no touch detection);
 - greedy: a candidate that touches the target if there is one, else the first candidate;
 - greedy-safe: the same, else a candidate that touches nothing.
 Part 2 asks the same of a train.py checkpoint (--slots oracle): for the same kind of candidates it prints the
@@ -44,9 +46,13 @@ def planner_action(name: str, env, rng, m: int) -> np.ndarray:
     u = env.unwrapped
     if name == "random":
         return rng.uniform(-1, 1, 3)
-    if name == "ik":
+    if name in ("ik", "hover"):
         from minizero.envs import JOINT_HIGH, JOINT_LOW, finger_ik
-        q = finger_ik(u._cube_pos[u._target], q0=u.joint_positions())
+        point = u._cube_pos[u._target].copy()
+        above = point + [0.0, 0.0, 0.09]
+        if name == "hover" and np.abs(u.tip_position()[:2] - above[:2]).max() > 0.01:
+            point = above  # not yet over the target: get there first, high above every cube
+        q = finger_ik(point, q0=u.joint_positions())
         return 2 * (q - JOINT_LOW) / (JOINT_HIGH - JOINT_LOW) - 1
     cands = rng.uniform(-1, 1, (m, 3))
     res = [outcome(env, a) for a in cands]
@@ -168,7 +174,7 @@ def main():
     a = p.parse_args()
     torch.set_num_threads(1)
     if a.planners:
-        for name in ("random", "ik", "greedy", "greedy-safe"):
+        for name in ("random", "ik", "hover", "greedy", "greedy-safe"):
             rng, t0 = np.random.default_rng(0), time.perf_counter()
             r = play(lambda env, obs, info: planner_action(name, env, rng, a.candidates), a.episodes)
             print(f"{name:12s} success {r['success']:.2f}  mean length {r['mean_length']:5.1f}  "
