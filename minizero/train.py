@@ -78,7 +78,8 @@ class Config:
     optimizer: str = "adam"
     """adam | adamw | sgd (EZ-V2/OZ-fork: SGD momentum 0.9, wd 1e-4, 1% warm-up). adam adds the weight decay to
     the gradient, and Adam's step is nearly the same size whatever the gradient's scale: where the data's gradient is
-    weaker than wd * w, each weight shrinks by ~lr per update. adamw decays weights apart from the step."""
+    weaker than wd * w, each weight shrinks by ~lr per update. adamw decays weights apart from the step. Adam's decay
+    erased the ObjectReaching heads; on Shapes2D adamw learned less (data/results/README.md, session 6)."""
     lr: float = 3e-4
     """Learning rate (OZ-fork SGD: 0.2; Block Lifting 0.02; Adam: 3e-4)."""
     weight_decay: float = 1e-4
