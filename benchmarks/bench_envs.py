@@ -90,12 +90,11 @@ def random_policy_return(name: str, episodes: int = 30) -> dict:
     its actions from default_rng(i)). Success is the last step's info["is_success"], as the evaluation counts it."""
     env = E.make_env(name, segmentation=False) if name == "BlockLifting" else E.make_env(name)
     space = env.action_space
-    returns, success = [], []
+    discrete, returns, success = hasattr(space, "n"), [], []
     for i in range(episodes):
         env.reset(seed=10_000 + i)
         rng, ret, done = np.random.default_rng(i), 0.0, False
         while not done:
-            discrete = hasattr(space, "n")
             a = int(rng.integers(space.n)) if discrete else rng.uniform(space.low, space.high).astype(np.float32)
             _, r, term, trunc, info = env.step(a)
             ret, done = ret + r, term or trunc

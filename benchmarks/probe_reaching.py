@@ -47,13 +47,12 @@ def planner_action(name: str, env, rng, m: int) -> np.ndarray:
     if name == "random":
         return rng.uniform(-1, 1, 3)
     if name in ("ik", "hover"):
-        from minizero.envs import JOINT_HIGH, JOINT_LOW, finger_ik
+        from minizero.envs import finger_ik, joints_to_action
         point = u._cube_pos[u._target].copy()
         above = point + [0.0, 0.0, 0.09]
         if name == "hover" and np.abs(u.tip_position()[:2] - above[:2]).max() > 0.01:
             point = above  # not yet over the target: get there first, high above every cube
-        q = finger_ik(point, q0=u.joint_positions())
-        return 2 * (q - JOINT_LOW) / (JOINT_HIGH - JOINT_LOW) - 1
+        return joints_to_action(finger_ik(point, q0=u.joint_positions()))
     cands = rng.uniform(-1, 1, (m, 3))
     res = [outcome(env, a) for a in cands]
     pick = [i for i, o in enumerate(res) if o == 2] or ([i for i, o in enumerate(res) if o == 0]

@@ -90,6 +90,11 @@ CAMERA_EYE, CAMERA_TARGET, CAMERA_FOV = (0.10, -0.42, 0.52), (0.0, 0.0, 0.09), 5
 LIGHT_DIRECTION = (0.0, 0.0, 1.0)  # light from above; shadows off: they halve the speed and add noise
 
 
+def joints_to_action(q) -> np.ndarray:
+    """The action [3] in [-1, 1] whose joint-position targets are q (the inverse of the map in _simulate)."""
+    return 2.0 * (np.asarray(q) - JOINT_LOW) / (JOINT_HIGH - JOINT_LOW) - 1.0
+
+
 def _rot(axis: int, a: float) -> np.ndarray:
     """3x3 rotation by angle a about coordinate axis 0 (x), 1 (y) or 2 (z)."""
     c, s = math.cos(a), math.sin(a)

@@ -115,21 +115,34 @@ def test_auc_orders_and_ties():
     assert probe_reaching.auc(torch.ones(3), torch.ones(2)) == 0.5
 
 
+class _FixedDraw:
+    """An rng whose uniform() returns given candidates: the planner then chooses among actions we know."""
+
+    def __init__(self, cands):
+        self.cands = cands
+
+    def uniform(self, low, high, size):
+        assert tuple(np.shape(self.cands)) == tuple(np.atleast_1d(size))
+        return self.cands
+
+
 @pytest.mark.parametrize("name", ["greedy", "greedy-safe"])
 def test_greedy_planners_take_a_touch_of_the_target_and_the_safe_one_avoids_distractors(name):
+    from minizero import envs as E
     env = make_env("ObjectReaching")
-    for seed in range(6):
-        env.reset(seed=seed)
-        for _ in range(3):  # a few random steps in, away from the start pose
-            env.step(np.random.default_rng(seed).uniform(-1, 1, 3).astype(np.float32))
-        a = probe_reaching.planner_action(name, env, np.random.default_rng(seed), 16)
-        cands = np.random.default_rng(seed).uniform(-1, 1, (16, 3))  # the same draw the planner made
-        outcomes = [probe_reaching.outcome(env, c) for c in cands]
-        chosen = probe_reaching.outcome(env, a)
-        if 2 in outcomes:
-            assert chosen == 2
-        elif name == "greedy-safe" and 0 in outcomes:
-            assert chosen == 0
+    u = env.unwrapped
+    env.reset(seed=0)
+    for cube, want_safe, want_greedy in [(u._target, 2, 2), ((u._target + 1) % 4, 0, 1)]:
+        centre = u._cube_pos[cube]
+        for j, q in zip(u._joints, E.finger_ik(centre + [0.0, 0.0, 0.01])):  # the tip just above this cube
+            u._p.resetJointState(u._finger, j, q, 0.0)
+        down = E.joints_to_action(E.finger_ik(centre))
+        away = E.joints_to_action(u.joint_positions() + [0.0, 0.0, 0.3])  # bend away from the floor
+        cands = np.stack([down, away] if cube != u._target else [away, down])
+        outcomes = [probe_reaching.outcome(env, a) for a in cands]
+        assert sorted(outcomes) == ([0, 2] if cube == u._target else [0, 1])  # the cases the planners must tell
+        a = probe_reaching.planner_action(name, env, _FixedDraw(cands), 2)
+        assert probe_reaching.outcome(env, a) == (want_safe if name == "greedy-safe" else want_greedy)
     env.close()
 
 

@@ -19,9 +19,7 @@ def lift():
     env.close()
 
 
-def _action_for(q):
-    """Normalised ObjectReaching action whose joint targets are q."""
-    return 2.0 * (q - E.JOINT_LOW) / (E.JOINT_HIGH - E.JOINT_LOW) - 1.0
+_action_for = E.joints_to_action  # normalised ObjectReaching action whose joint targets are q
 
 
 def _reach(env, cube: int, max_steps: int = 40):
