@@ -102,6 +102,9 @@ def probe_model(path: str, episodes: int, m: int):
     net, cfg, counters = load_net(path)
     if cfg.env != "ObjectReaching" or cfg.slots != "oracle":
         raise SystemExit(f"{path}: this probe reads oracle slots, so it needs an ObjectReaching --slots oracle run")
+    if cfg.frame_stack != 1:
+        raise SystemExit(f"{path}: this probe shows the net one frame of oracle slots; the run stacks "
+                         f"--frame-stack {cfg.frame_stack}")
     net.eval()
     rng, stats = np.random.default_rng(0), {k: [] for k in ("label", "r", "v", "q")}
 

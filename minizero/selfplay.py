@@ -52,13 +52,16 @@ def oracle_slots(obs: np.ndarray, seg: np.ndarray, num_objects: int) -> torch.Te
 
 class Observer:
     """Env observations -> what the net reads: frozen slots (ObjectZero, §4.1), ground-truth slots
-    (--slots oracle, needs the segmentation) or raw images (EZ-V2)."""
+    (--slots oracle, needs the segmentation) or raw images (EZ-V2). With cfg.frame_stack = n > 1 each env's last
+    n observations are concatenated, oldest first, along the last axis: slots [E, K, n*D], images [E, H, W, 3n];
+    a new episode starts by repeating its first observation."""
 
     def __init__(self, cfg: Config, device: torch.device):
         self.device, self.extractor, self.oracle = device, None, 0
+        self.stack, self.frames, self.fresh = cfg.frame_stack, None, set()
         if cfg.agent == "objectzero" and cfg.slots == "oracle":
             self.oracle = ORACLE_OBJECTS[cfg.env]
-            self.num_slots, self.slot_dim = self.oracle, 11
+            self.num_slots, self.slot_dim = self.oracle, 11 * self.stack
         elif cfg.agent == "objectzero":
             from minizero.slots import SlotsExtractor
 
@@ -67,19 +70,37 @@ class Observer:
                     f"slots checkpoint {cfg.slots_checkpoint!r} not found; pretrain one with "
                     f"`python minizero/slots.py pretrain --env {cfg.env}` or pass --slots-checkpoint PATH")
             self.extractor = SlotsExtractor.from_checkpoint(cfg.slots_checkpoint, str(device))
-            self.num_slots, self.slot_dim = self.extractor.num_slots, self.extractor.slot_dim
+            self.num_slots, self.slot_dim = self.extractor.num_slots, self.extractor.slot_dim * self.stack
 
     def reset(self, indices=None):
+        """Episode start for envs `indices` (None: all of them)."""
         if self.extractor is not None:
             self.extractor.reset(indices)
+        if indices is None:
+            self.frames, self.fresh = None, set()
+        else:
+            self.fresh.update(indices)
 
     def __call__(self, obs: np.ndarray, seg: np.ndarray | None = None) -> torch.Tensor:
         """uint8 [E, H, W, 3] (and masks [E, H, W] for the oracle) -> slots [E, K, D] | images."""
         if self.oracle:
-            return oracle_slots(obs, seg, self.oracle).to(self.device)
-        if self.extractor is None:  # a copy: the caller's obs array is overwritten by the next step
-            return torch.tensor(obs, device=self.device)
-        return self.extractor.step(obs)
+            x = oracle_slots(obs, seg, self.oracle).to(self.device)
+        elif self.extractor is None:  # a copy: the caller's obs array is overwritten by the next step
+            x = torch.tensor(obs, device=self.device)
+        else:
+            x = self.extractor.step(obs)
+        return x if self.stack == 1 else self._stacked(x)
+
+    def _stacked(self, x: torch.Tensor) -> torch.Tensor:
+        if self.frames is None or self.frames[0].shape != x.shape:
+            self.frames, self.fresh = [x.clone() for _ in range(self.stack - 1)], set()
+        for i in self.fresh:  # a new episode: its history is its first observation
+            for f in self.frames:
+                f[i] = x[i]
+        self.fresh = set()
+        out = torch.cat(self.frames + [x], dim=-1)
+        self.frames = self.frames[1:] + [x.clone()]
+        return out
 
 
 # ----------------------------------------------------------------------------------------------

@@ -113,6 +113,10 @@ class Config:
     """ObjectZero reward GNN input: next (the paper: predicted next slots) | transition (current slots + action,
     MuZero's g(s, a)); '' = transition for Shapes2D, whose bump and goal rewards the next state does not show,
     next otherwise."""
+    frame_stack: int = 1
+    """Observations per state, oldest first (selfplay.Observer): slots [K, n*D] | images with 3n channels. 1 = the
+    paper's single frame. Object Reaching's finger needs ~8 env steps to settle on a joint target, so where it goes
+    next depends on its velocity, which one frame does not show (data/results/README.md, session 7)."""
     head_width: int = 0
     """ObjectZero: node output width of the head GNNs (ReLU'd, summed over slots); 0 = slot size (OZ-fork)."""
     residual_dynamics: bool = False
@@ -193,6 +197,8 @@ def validate(cfg: Config) -> Config:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
     if cfg.num_candidates < 2 and cfg.num_simulations > 1:
         raise ValueError("--num-candidates must be >= 2 for a search with several simulations")
+    if cfg.frame_stack < 1:
+        raise ValueError(f"--frame-stack must be >= 1 (1 = one observation per state), got {cfg.frame_stack}")
     if cfg.head_width < 0:
         raise ValueError(f"--head-width must be >= 0 (0 = the slot size), got {cfg.head_width}")
     if not cfg.reward_from:
@@ -225,7 +231,7 @@ def net_config(cfg: Config, env, observer: Observer) -> gnn.NetConfig:
     if cfg.agent == "objectzero":
         kw.update(num_slots=observer.num_slots, slot_dim=observer.slot_dim, hidden=cfg.hidden)
     else:
-        kw.update(image_size=env.observation_space.shape[0])
+        kw.update(image_size=env.observation_space.shape[0], in_channels=3 * cfg.frame_stack)
     value_support = gnn.Support(-cfg.value_max, cfg.value_max, 51)
     return gnn.NetConfig(arch="objectzero" if cfg.agent == "objectzero" else "monolithic",
                          value_support=value_support, zero_init_heads=cfg.zero_init_heads, reward_from=cfg.reward_from,

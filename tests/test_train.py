@@ -105,7 +105,8 @@ def test_same_seed_same_first_losses(tmp_path):
 def test_bad_cli_values_are_refused(tmp_path):
     for args, needle in [(["--agent", "alphazero"], "--agent"), (["--preset", "gpu"], "--preset"),
                          (["--env-steps", "0"], "--env-steps"), (["--env", "Pong"], "ObjectReaching"),
-                         (["--eval-only"], "--resume"), (["--head-width", "-1"], "--head-width")]:
+                         (["--eval-only"], "--resume"), (["--head-width", "-1"], "--head-width"),
+                         (["--frame-stack", "0"], "--frame-stack")]:
         proc = subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir",
                                str(tmp_path)] + args, cwd=ROOT, capture_output=True, text=True, timeout=120)
         assert proc.returncode != 0 and needle in proc.stderr, (args, proc.stderr[-1500:])
@@ -193,11 +194,33 @@ def test_configure_cpu_flushes_denormals():
     assert torch.tensor([1e-30]).item() != 0.0       # normal small floats are kept
 
 
-@pytest.mark.parametrize("agent,slots", [("ez-v2", "learned"), ("objectzero", "oracle"), ("objectzero", "learned")])
-def test_replay_keeps_every_frame_of_an_episode(agent, slots):
+def test_frame_stack_concatenates_each_env_s_last_observations():
+    """Oldest first; an env whose episode starts again repeats its first observation; the nets read the result."""
+    cfg = train.validate(train.Config(env="Shapes2D", agent="ez-v2", frame_stack=3, device="cpu"))
+    observer = selfplay.Observer(cfg, torch.device("cpu"))
+    o1, o2, o3 = (torch.randint(0, 256, (2, 64, 64, 3), dtype=torch.uint8).numpy() for _ in range(3))
+    t = [torch.as_tensor(o) for o in (o1, o2, o3)]
+    assert torch.equal(observer(o1), torch.cat([t[0]] * 3, -1))
+    assert torch.equal(observer(o2), torch.cat([t[0], t[0], t[1]], -1))
+    observer.reset([1])                                   # env 1 starts a new episode, env 0 goes on
+    x = observer(o3)
+    assert torch.equal(x[0], torch.cat([t[0][0], t[1][0], t[2][0]], -1)) and torch.equal(x[1], torch.cat([t[2][1]] * 3, -1))
+    env = selfplay.make_envs(cfg, 1)[0]
+    net = train.gnn.make_net(train.net_config(cfg, env, observer))
+    assert net.config.in_channels == 9 and net.eval().initial_inference(x).value.shape == (2,)
+    observer.reset()
+    assert torch.equal(observer(o2), torch.cat([t[1]] * 3, -1))
+    oracle = selfplay.Observer(train.validate(train.Config(env="Shapes2D", slots="oracle", frame_stack=2)), "cpu")
+    assert oracle.slot_dim == 22
+
+
+@pytest.mark.parametrize("agent,slots,stack", [("ez-v2", "learned", 1), ("objectzero", "oracle", 1),
+                                               ("objectzero", "learned", 1), ("objectzero", "oracle", 2)])
+def test_replay_keeps_every_frame_of_an_episode(agent, slots, stack):
     """What self-play stores for step t is what the agent saw at step t, not a view the next step overwrites."""
     cfg = train.validate(train.Config(env="Shapes2D", agent=agent, slots=slots, num_envs=1, num_simulations=2,
-                                      num_candidates=2, hidden=16, max_episode_steps=6, device="cpu"))
+                                      num_candidates=2, hidden=16, max_episode_steps=6, device="cpu",
+                                      frame_stack=stack))
     play = selfplay.SelfPlay(cfg, torch.device("cpu"), seed_offset=0)
     seen, observe = [], play.observer
 
