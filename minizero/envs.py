@@ -291,6 +291,20 @@ class ObjectReachingEnv(gym.Env):
     def joint_positions(self) -> np.ndarray:
         return np.array([s[0] for s in self._p.getJointStates(self._finger, self._joints)])
 
+    def object_states(self) -> np.ndarray:
+        """Ground-truth state per object, float32 [5, 14], the finger first, then the cubes in mask-id order:
+        [is finger, is cube, position x, y, z (fingertip | cube centre, in dm), colour RGB, joint angles (rad),
+        joint velocities (rad/s / 10, so they stay within about +-3)]. Like OCRL's object-wise "gt" state;
+        train.py --slots state reads it."""
+        out = np.zeros((1 + self.num_cubes, 14), np.float32)
+        states = self._p.getJointStates(self._finger, self._joints)
+        out[0, 0], out[0, 2:5] = 1.0, 10.0 * self.tip_position()
+        out[0, 8:11], out[0, 11:14] = [s[0] for s in states], [s[1] / 10.0 for s in states]
+        for i, cube in enumerate(self._cubes):
+            out[1 + i, 1], out[1 + i, 2:5] = 1.0, 10.0 * self._cube_pos[i]
+            out[1 + i, 5:8] = self._p.getVisualShapeData(cube)[0][7][:3]
+        return out
+
     def _observe(self, success: bool):
         pb = self._pb
         flags = 0 if self.segmentation else pb.ER_NO_SEGMENTATION_MASK
@@ -298,7 +312,7 @@ class ObjectReachingEnv(gym.Env):
             self.size, self.size, self._view, self._proj, renderer=pb.ER_TINY_RENDERER, flags=flags,
             shadow=0, lightDirection=LIGHT_DIRECTION)
         obs = np.ascontiguousarray(np.asarray(rgba, dtype=np.uint8).reshape(self.size, self.size, 4)[..., :3])
-        info = {"is_success": success, "target_id": 2 + self._target}
+        info = {"is_success": success, "target_id": 2 + self._target, "object_state": self.object_states()}
         if self.segmentation:
             info["segmentation"] = self._seg_lut[np.asarray(seg).reshape(self.size, self.size) + 1]
         self._last = obs

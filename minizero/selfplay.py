@@ -1,7 +1,7 @@
 """Acting (paper §3.2, §6): what the agent sees, the batched Gumbel search it acts with, self-play and evaluation.
 
 Observer turns env images into what the net reads: frozen slots (slots.py, §4.1), ground-truth object slots
-(`--slots oracle`, a diagnostic) or raw images (EZ-V2). SelfPlay steps several envs as one search batch and
+(`--slots oracle` from the masks, `--slots state` from the simulator's state; diagnostics) or raw images (EZ-V2). SelfPlay steps several envs as one search batch and
 hands finished episodes to the replay; evaluate plays 30 fixed-seed episodes without Gumbel noise (Fig. 2).
 train.py runs them; they read its Config.
 """
@@ -52,14 +52,19 @@ def oracle_slots(obs: np.ndarray, seg: np.ndarray, num_objects: int) -> torch.Te
 
 class Observer:
     """Env observations -> what the net reads: frozen slots (ObjectZero, §4.1), ground-truth slots
-    (--slots oracle, needs the segmentation) or raw images (EZ-V2). With cfg.frame_stack = n > 1 each env's last
+    (--slots oracle from info["segmentation"]; --slots state, info["object_state"]) or raw images (EZ-V2). Callers
+    pass info[observer.info_key] beside the images. With cfg.frame_stack = n > 1 each env's last
     n observations are concatenated, oldest first, along the last axis: slots [E, K, n*D], images [E, H, W, 3n];
     a new episode starts by repeating its first observation."""
 
     def __init__(self, cfg: Config, device: torch.device):
         self.device, self.extractor, self.oracle = device, None, 0
         self.stack, self.frames, self.fresh = cfg.frame_stack, None, set()
-        if cfg.agent == "objectzero" and cfg.slots == "oracle":
+        self.state = cfg.agent == "objectzero" and cfg.slots == "state"
+        self.info_key = "object_state" if self.state else "segmentation"
+        if self.state:  # ObjectReaching only (train.validate)
+            self.num_slots, self.slot_dim = 5, 14 * self.stack
+        elif cfg.agent == "objectzero" and cfg.slots == "oracle":
             self.oracle = ORACLE_OBJECTS[cfg.env]
             self.num_slots, self.slot_dim = self.oracle, 11 * self.stack
         elif cfg.agent == "objectzero":
@@ -81,10 +86,13 @@ class Observer:
         else:
             self.fresh.update(indices)
 
-    def __call__(self, obs: np.ndarray, seg: np.ndarray | None = None) -> torch.Tensor:
-        """uint8 [E, H, W, 3] (and masks [E, H, W] for the oracle) -> slots [E, K, D] | images."""
-        if self.oracle:
-            x = oracle_slots(obs, seg, self.oracle).to(self.device)
+    def __call__(self, obs: np.ndarray, aux: np.ndarray | None = None) -> torch.Tensor:
+        """uint8 [E, H, W, 3] and info[self.info_key] per env (masks [E, H, W]; object states [E, K, 14]) ->
+        slots [E, K, D] | images."""
+        if self.state:
+            x = torch.tensor(aux, dtype=torch.float32, device=self.device)
+        elif self.oracle:
+            x = oracle_slots(obs, aux, self.oracle).to(self.device)
         elif self.extractor is None:  # a copy: the caller's obs array is overwritten by the next step
             x = torch.tensor(obs, device=self.device)
         else:
@@ -150,7 +158,7 @@ class SelfPlay:
         self.observer = Observer(cfg, device)
         first = [e.reset(seed=cfg.seed * 1000 + seed_offset + i) for i, e in enumerate(self.envs)]
         self.obs = np.stack([o for o, _ in first])
-        self.seg = np.stack([info["segmentation"] for _, info in first])  # read only by --slots oracle
+        self.aux = np.stack([info[self.observer.info_key] for _, info in first])  # read by --slots oracle | state
         self.episodes = [self._new_episode() for _ in self.envs]
         self.final = [None] * len(self.envs)  # (terminated, return, success) of an episode awaiting its last row
         self.returns = np.zeros(len(self.envs))
@@ -162,7 +170,7 @@ class SelfPlay:
     def step(self, net, replay: targets.Replay, gen, timers) -> tuple[int, list]:
         """One batched move in every env; finished episodes go to the replay. Returns (env steps, results)."""
         t0 = time.perf_counter()
-        x = self.observer(self.obs, self.seg)
+        x = self.observer(self.obs, self.aux)
         t1 = time.perf_counter()
         out = run_search(net, x, self.cfg, evaluation=False, gen=gen)
         t2 = time.perf_counter()
@@ -177,7 +185,7 @@ class SelfPlay:
                 finished.append((ret, success))
                 self.episodes[i], self.final[i], self.returns[i] = self._new_episode(), None, 0.0
                 self.obs[i], info = env.reset()
-                self.seg[i] = info["segmentation"]
+                self.aux[i] = info[self.observer.info_key]
                 reset_ids.append(i)
                 continue
             obs, r, term, trunc, info = env.step(env_action(out, i))
@@ -188,7 +196,7 @@ class SelfPlay:
             ep["policy"].append(out.action_weights[i].cpu())
             ep["candidates"].append(out.candidates[i].cpu() if out.candidates is not None else torch.zeros(0))
             ep["root_value"].append(float(out.search_value[i]))
-            self.obs[i], self.seg[i] = obs, info["segmentation"]
+            self.obs[i], self.aux[i] = obs, info[self.observer.info_key]
             if term or trunc:
                 self.final[i] = (bool(term), float(self.returns[i]), bool(info.get("is_success", False)))
         if reset_ids:
@@ -209,22 +217,23 @@ def evaluate(net, cfg: Config, observer: Observer, envs, gen) -> tuple[float, fl
     E, n = len(envs), cfg.eval_episodes
     started = min(E, n)
     first = [envs[i].reset(seed=10_000 + i) for i in range(started)]
-    obs, seg = np.stack([o for o, _ in first]), np.stack([info["segmentation"] for _, info in first])
+    key = observer.info_key
+    obs, aux = np.stack([o for o, _ in first]), np.stack([info[key] for _, info in first])
     active, returns, results = list(range(started)), np.zeros(started), []
     while active:
-        x = observer(obs, seg)
+        x = observer(obs, aux)
         out = run_search(net, x, cfg, evaluation=not cfg.eval_noise, gen=gen)
         reset_ids = []
         for i in list(active):
             o, r, term, trunc, info = envs[i].step(env_action(out, i))
             returns[i] += r
-            obs[i], seg[i] = o, info["segmentation"]
+            obs[i], aux[i] = o, info[key]
             if term or trunc:
                 results.append((bool(info.get("is_success", False)), returns[i]))
                 returns[i] = 0.0
                 if started < n:
                     obs[i], info = envs[i].reset(seed=10_000 + started)
-                    seg[i] = info["segmentation"]
+                    aux[i] = info[key]
                     started += 1
                     reset_ids.append(i)
                 else:

@@ -56,7 +56,9 @@ class Config:
     """Frozen slots extractor (objectzero only); default: the env's entry in SHIPPED_SLOTS."""
     slots: str = "learned"
     """learned (the frozen extractor above) | oracle (ground-truth object slots from the simulator's masks: an
-    upper bound that checks the learner apart from the encoder; not an image-only agent)."""
+    upper bound that checks the learner apart from the encoder; not an image-only agent) | state (ObjectReaching:
+    each object's simulator state, envs.ObjectReachingEnv.object_states: fingertip, joint angles and velocities,
+    cube positions and colours; checks the learner where the masks' summary of the finger is too coarse)."""
     env_steps: int = 30_000
     """Total environment steps (summed over self-play envs)."""
     num_envs: int = 4
@@ -115,7 +117,8 @@ class Config:
     next otherwise."""
     frame_stack: int = 1
     """Observations per state, oldest first (selfplay.Observer): slots [K, n*D] | images with 3n channels. 1 = the
-    paper's single frame. Object Reaching's finger needs ~8 env steps to settle on a joint target, so where it goes
+    paper's single frame (OZ-fork oc_cw.yaml n_stack 1; its EZ-V2 CausalWorld baseline, cw.yaml, stacks 3 frames).
+    Object Reaching's finger needs ~8 env steps to settle on a joint target, so where it goes
     next depends on its velocity, which one frame does not show (data/results/README.md, session 7)."""
     head_width: int = 0
     """ObjectZero: node output width of the head GNNs (ReLU'd, summed over slots); 0 = slot size (OZ-fork)."""
@@ -211,10 +214,12 @@ def validate(cfg: Config) -> Config:
         raise ValueError("--eval-only evaluates an existing checkpoint: add --resume and its --run-dir")
     if not cfg.run_dir:
         cfg.run_dir = os.path.join("runs", f"{cfg.env}_{cfg.agent}_s{cfg.seed}")
-    if cfg.slots not in ("learned", "oracle"):
-        raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned or oracle")
-    if cfg.slots == "oracle" and cfg.agent != "objectzero":
-        raise ValueError("--slots oracle needs --agent objectzero (EZ-V2 reads pixels)")
+    if cfg.slots not in ("learned", "oracle", "state"):
+        raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned, oracle or state")
+    if cfg.slots != "learned" and cfg.agent != "objectzero":
+        raise ValueError(f"--slots {cfg.slots} needs --agent objectzero (EZ-V2 reads pixels)")
+    if cfg.slots == "state" and cfg.env != "ObjectReaching":
+        raise ValueError(f"--slots state is implemented for ObjectReaching only, not {cfg.env}; use --slots oracle")
     if cfg.agent == "objectzero" and not cfg.slots_checkpoint:
         cfg.slots_checkpoint = SHIPPED_SLOTS.get(cfg.env, os.path.join("data", "slots", f"{cfg.env}_slate.pt"))
     return cfg
@@ -397,7 +402,7 @@ def train(cfg: Config) -> dict:
     eval_envs = make_envs(cfg, min(cfg.eval_episodes, 8))
     eval_observer = Observer(cfg, device)  # its own slot state, loaded once for every evaluation
     net = gnn.make_net(net_config(cfg, play.envs[0], play.observer)).to(device)
-    obs_shape = play.observer(play.obs[:1], play.seg[:1]).shape[1:]
+    obs_shape = play.observer(play.obs[:1], play.aux[:1]).shape[1:]
     play.observer.reset()
     c = net.config
     replay = make_replay(cfg, c, obs_shape)

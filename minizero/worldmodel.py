@@ -87,20 +87,20 @@ def collect(cfg, observer: Observer, episodes: int, seed: int = 20_000):
     first = [env.reset(seed=seed + i) for i, env in enumerate(envs)]
     for i, env in enumerate(envs):
         env.action_space.seed(seed + i)
-    obs, seg = np.stack([o for o, _ in first]), np.stack([info["segmentation"] for _, info in first])
+    obs, aux = np.stack([o for o, _ in first]), np.stack([info[observer.info_key] for _, info in first])
     observer.reset()
     alive, lengths, Z, A = [True] * episodes, [0] * episodes, [], []
     while any(alive):
-        Z.append(observer(obs, seg).cpu())
+        Z.append(observer(obs, aux).cpu())
         acts = [env.action_space.sample() for env in envs]
         for i, env in enumerate(envs):
             if alive[i]:
                 obs[i], _, term, trunc, info = env.step(acts[i])
-                seg[i] = info["segmentation"]
+                aux[i] = info[observer.info_key]
                 lengths[i] += 1
                 alive[i] = not (term or trunc)
         A.append(torch.as_tensor(np.stack(acts)))
-    Z.append(observer(obs, seg).cpu())
+    Z.append(observer(obs, aux).cpu())
     return torch.stack(Z, 1), torch.stack(A, 1), lengths  # steps past an episode's end are never read
 
 

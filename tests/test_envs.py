@@ -227,6 +227,28 @@ def test_object_reaching_masks_cover_each_object():
     env.close()
 
 
+def test_object_reaching_object_states_are_the_simulator_s():
+    """info["object_state"] (train.py --slots state): finger row = tip, joints and their velocities; cube rows =
+    centres and colours, in mask-id order, the target the only blue one."""
+    env = make_env("ObjectReaching")
+    env.reset(seed=5)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        _, _, term, _, info = env.step(_action_for(E.JOINTS_RAISED + rng.uniform(-0.6, 0.6, 3)))  # high up
+        u, s = env.unwrapped, info["object_state"]
+        assert s.shape == (5, 14) and s.dtype == np.float32 and not term
+        np.testing.assert_allclose(s[0, 2:5], 10 * u.tip_position(), atol=1e-5)
+        np.testing.assert_allclose(s[0, 8:11], u.joint_positions(), atol=1e-5)
+        velocity = np.array([j[1] for j in u._p.getJointStates(u._finger, u._joints)])
+        assert np.abs(velocity).max() > 0.1                                   # the finger is moving
+        np.testing.assert_allclose(s[0, 11:14], velocity / 10, atol=1e-5)
+        np.testing.assert_allclose(s[1:, 2:5], 10 * u._cube_pos, atol=1e-5)
+        assert (s[:, 0] == [1, 0, 0, 0, 0]).all() and (s[:, 1] == [0, 1, 1, 1, 1]).all()
+        blue = (s[1:, 7] == 1) & (s[1:, 5:7] == 0).all(1)
+        assert blue.tolist() == [i == u._target for i in range(4)]
+    env.close()
+
+
 # ---------------------------------------------------------------- Shapes2D rules
 def _place(env, positions):
     env.unwrapped._pos = np.array(positions)

@@ -194,6 +194,21 @@ def test_configure_cpu_flushes_denormals():
     assert torch.tensor([1e-30]).item() != 0.0       # normal small floats are kept
 
 
+def test_state_slots_are_the_env_s_object_states(tmp_path):
+    """--slots state feeds info["object_state"] to the net (ObjectReaching only) and a tiny run trains on it."""
+    with pytest.raises(ValueError, match="--slots state is implemented for ObjectReaching only"):
+        train.parse_config(["--env", "Shapes2D", "--slots", "state", "--run-dir", str(tmp_path)])
+    with pytest.raises(ValueError, match="--slots state needs --agent objectzero"):
+        train.parse_config(["--slots", "state", "--agent", "ez-v2", "--run-dir", str(tmp_path)])
+    cfg = train.parse_config(["--slots", "state", "--frame-stack", "2", "--run-dir", str(tmp_path)])
+    play = selfplay.SelfPlay(cfg, torch.device("cpu"), seed_offset=0)
+    x = play.observer(play.obs, play.aux)
+    assert play.observer.info_key == "object_state" and x.shape == (cfg.num_envs, 5, 28)
+    torch.testing.assert_close(x[..., 14:], torch.as_tensor(play.aux))
+    run_train(["--slots", "state", "--env-steps", "40"] + TINY, tmp_path / "run")
+    assert train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))["net_config"]["slot_dim"] == 14
+
+
 def test_frame_stack_concatenates_each_env_s_last_observations():
     """Oldest first; an env whose episode starts again repeats its first observation; the nets read the result."""
     cfg = train.validate(train.Config(env="Shapes2D", agent="ez-v2", frame_stack=3, device="cpu"))
@@ -225,7 +240,7 @@ def test_replay_keeps_every_frame_of_an_episode(agent, slots, stack):
     seen, observe = [], play.observer
 
     class Recording:  # a copy of everything the agent is shown, taken when it is shown
-        reset = staticmethod(observe.reset)
+        reset, info_key = staticmethod(observe.reset), observe.info_key
 
         def __call__(self, obs, seg=None):
             x = observe(obs, seg)
@@ -234,7 +249,7 @@ def test_replay_keeps_every_frame_of_an_episode(agent, slots, stack):
 
     play.observer = Recording()
     net = train.gnn.make_net(train.net_config(cfg, play.envs[0], observe))
-    replay = train.make_replay(cfg, net.config, observe(play.obs, play.seg).shape[1:])
+    replay = train.make_replay(cfg, net.config, observe(play.obs, play.aux).shape[1:])
     observe.reset()
     gen, timers = torch.Generator().manual_seed(0), dict(encode=0.0, search=0.0, env=0.0)
     while replay.size == 0:
