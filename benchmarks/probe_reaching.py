@@ -17,10 +17,19 @@ distractor, nothing), how well Q ranks them (AUC), how many units of each head a
 Part 3 (--touch-info N) asks whether the oracle slots hold the answer at all: N states with the fingertip put (by
 inverse kinematics) at random points within 5 cm of the target cube's centre, labelled touching or not; a 2-layer
 MLP fitted on 3/4 of them separates the rest by held-out AUC.
+Part 4 (--settle N) measures how far one step gets: from N random poses it holds one random action and prints how
+far (mean abs, cm) the fingertip still is from where the action's joint targets put it after 1..8 env steps.
+Part 5 (--reward-info N) asks whether the model's own reward head could learn "this action touches the target"
+from what each --slots kind shows: one state per layout (N layouts, after a random 1-40 step prefix), 24 candidate
+actions labelled by the true simulator (16 uniform, 4 aimed at the target, 4 at random cubes); a reward GNNHead
+(transition form, as --reward-from transition) is fitted on 10 %, 30 % and all of 4/5 of the layouts and scored on
+the other 1/5 by AUC. Inputs: mask slots (--slots oracle), the same with the previous frame (--frame-stack 2),
+and the simulator's object states (--slots state).
 
     python benchmarks/probe_reaching.py --planners --episodes 100
     python benchmarks/probe_reaching.py runs/OR_x/checkpoint.pt --episodes 30
     python benchmarks/probe_reaching.py --touch-info 8000
+    python benchmarks/probe_reaching.py --settle 200 --reward-info 3000
 """
 import argparse
 import time
@@ -166,6 +175,87 @@ def touch_information(n: int, seed: int = 0, steps: int = 4000) -> dict:
     return dict(states=n, touching=float(Y.mean()), train_loss=loss.item(), heldout_auc=auc(score[y == 1], score[y == 0]))
 
 
+def settling(starts: int, steps: int = 8, seed: int = 0) -> np.ndarray:
+    """Part 4: [starts, steps] mean-abs distance (m) of the fingertip from where one held action's joint targets
+    put it, after 1..steps env steps, each start a random pose (0-4 random steps after a reset)."""
+    from minizero import envs as E
+    env, rng = E.make_env("ObjectReaching").unwrapped, np.random.default_rng(seed)
+    err = np.zeros((starts, steps))
+    for n in range(starts):
+        env.reset(seed=seed * 100_000 + n)
+        for _ in range(int(rng.integers(0, 5))):
+            env._simulate(rng.uniform(-1, 1, 3))
+        a = rng.uniform(-1, 1, 3)
+        goal = E.fingertip_position(E.action_to_joints(a))
+        for k in range(steps):
+            env._simulate(a)
+            err[n, k] = np.abs(env.tip_position() - goal).mean()
+    env.close()
+    return err
+
+
+def reward_dataset(layouts: int, seed: int = 0) -> dict:
+    """Part 5's data: per layout one state after a random prefix that touched nothing, its inputs ("mask" [5, 11],
+    "mask, 2 frames" [5, 22] oldest first, "state" [5, 14]) repeated for 24 candidate actions, the actions [n, 3],
+    whether each touches the target ("label") and its layout index."""
+    from minizero import envs as E
+    env, rng = E.make_env("ObjectReaching").unwrapped, np.random.default_rng(seed)
+    out, n = {k: [] for k in ("mask", "mask, 2 frames", "state", "action", "label", "layout")}, 0
+
+    def mask_slots():
+        obs, info = env._observe(False)
+        return oracle_slots(obs[None], info["segmentation"][None], ORACLE_OBJECTS["ObjectReaching"])[0]
+
+    while n < layouts:
+        env.reset(seed=seed * 100_000 + n)
+        if any(env._simulate(rng.uniform(-1, 1, 3))[2] for _ in range(int(rng.integers(1, 41)))):
+            continue  # touched a cube: that episode is over; draw again
+        prev = mask_slots()
+        if env._simulate(rng.uniform(-1, 1, 3))[2]:
+            continue
+        x, state = mask_slots(), torch.as_tensor(env.object_states())
+        cands = list(rng.uniform(-1, 1, (16, 3)))
+        for cube in [env._target] * 4 + list(rng.integers(0, 4, 4)):
+            point = env._cube_pos[cube] + rng.uniform(-0.04, 0.04, 3)
+            point[2] = max(point[2], 0.012)
+            q = E.finger_ik(point, q0=env.joint_positions(), restarts=1, iters=30)
+            cands.append(np.clip(E.joints_to_action(q), -1, 1))
+        for a in cands:
+            out["label"].append(float(env.peek(a)[1]))
+        m = len(cands)
+        out["mask"] += [x] * m
+        out["mask, 2 frames"] += [torch.cat([prev, x], -1)] * m
+        out["state"] += [state] * m
+        out["action"].append(torch.as_tensor(np.stack(cands), dtype=torch.float32))
+        out["layout"] += [n] * m
+        n += 1
+    env.close()
+    return {k: torch.cat(v) if k == "action" else torch.stack(v) if torch.is_tensor(v[0]) else torch.tensor(v)
+            for k, v in out.items()}
+
+
+def fit_reward_head(data: dict, key: str, share: float = 1.0, steps: int = 6000, seed: int = 0) -> dict:
+    """Fit a reward GNNHead (BCE) on data[key] and the actions of `share` of the training layouts (layout % 5 != 4);
+    held-out AUC on the layouts % 5 == 4."""
+    from minizero.gnn import GNNHead
+    X, A, y, layout = data[key].float(), data["action"], data["label"], data["layout"]
+    test = layout % 5 == 4
+    train = torch.nonzero(~test & (layout % 100 < 100 * share))[:, 0]
+    torch.manual_seed(seed)
+    head = GNNHead(X.shape[-1], 128, 1, zero_init=False, action_dim=A.shape[-1], width=128)
+    opt = torch.optim.Adam(head.parameters(), 1e-3)
+    for _ in range(steps):
+        i = train[torch.randint(0, len(train), (256,))]
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(head(X[i], A[i])[:, 0], y[i])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        score = torch.cat([head(X[j:j + 4096], A[j:j + 4096])[:, 0] for j in range(0, len(y), 4096)])
+    pos, neg = test & (y == 1), test & (y == 0)
+    return dict(train_positives=int(y[train].sum()), heldout_auc=auc(score[pos], score[neg]) if pos.any() else float("nan"))
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoints", nargs="*", help="train.py checkpoints (ObjectReaching, --slots oracle)")
@@ -173,6 +263,9 @@ def main():
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--candidates", type=int, default=16, help="uniform candidate actions per step")
     p.add_argument("--touch-info", type=int, default=0, help="part 3 on this many states")
+    p.add_argument("--settle", type=int, default=0, help="part 4 from this many starts")
+    p.add_argument("--reward-info", type=int, default=0, help="part 5 on this many layouts")
+    p.add_argument("--steps", type=int, default=6000, help="part 5: Adam steps per fit")
     a = p.parse_args()
     torch.set_num_threads(1)
     if a.planners:
@@ -187,6 +280,20 @@ def main():
         r = touch_information(a.touch_info)
         print(f"touch from oracle slots: {r['states']} states, {r['touching']:.2f} touching; MLP train loss "
               f"{r['train_loss']:.3f}, held-out AUC {r['heldout_auc']:.3f}")
+    if a.settle:
+        err = settling(a.settle)
+        print(f"after 1..{err.shape[1]} steps of one held action ({a.settle} starts): tip from its joint targets' "
+              f"position, median {np.round(100 * np.median(err, 0), 1).tolist()} cm; within 2.1 cm "
+              f"{np.round((err < 0.021).mean(0), 2).tolist()}")
+    if a.reward_info:
+        t0 = time.perf_counter()
+        data = reward_dataset(a.reward_info)
+        print(f"reward info: {a.reward_info} layouts, {len(data['label'])} candidates, {data['label'].mean():.4f} "
+              f"touch the target ({time.perf_counter() - t0:.0f} s)", flush=True)
+        for key in ("mask", "mask, 2 frames", "state"):
+            fits = [fit_reward_head(data, key, share, a.steps) for share in (0.1, 0.3, 1.0)]
+            print(f"  {key:15s} held-out AUC " + ", ".join(f"{f['heldout_auc']:.3f} ({f['train_positives']} positives)"
+                                                      for f in fits), flush=True)
 
 
 if __name__ == "__main__":

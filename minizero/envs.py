@@ -90,8 +90,13 @@ CAMERA_EYE, CAMERA_TARGET, CAMERA_FOV = (0.10, -0.42, 0.52), (0.0, 0.0, 0.09), 5
 LIGHT_DIRECTION = (0.0, 0.0, 1.0)  # light from above; shadows off: they halve the speed and add noise
 
 
+def action_to_joints(action) -> np.ndarray:
+    """The joint-position targets [3] an action in [-1, 1] asks for (CausalWorld's joint_positions mode)."""
+    return JOINT_LOW + (np.asarray(action) + 1.0) / 2.0 * (JOINT_HIGH - JOINT_LOW)
+
+
 def joints_to_action(q) -> np.ndarray:
-    """The action [3] in [-1, 1] whose joint-position targets are q (the inverse of the map in _simulate)."""
+    """The action [3] in [-1, 1] whose joint-position targets are q (the inverse of action_to_joints)."""
     return 2.0 * (np.asarray(q) - JOINT_LOW) / (JOINT_HIGH - JOINT_LOW) - 1.0
 
 
@@ -251,7 +256,7 @@ class ObjectReachingEnv(gym.Env):
         """Advance physics by one env step (frame_skip PD-controlled sim steps); returns reward, touched target,
         touched any cube. This is everything step() does except rendering."""
         a = _check_box_action(action, 3)
-        q_target = JOINT_LOW + (a + 1.0) / 2.0 * (JOINT_HIGH - JOINT_LOW)
+        q_target = action_to_joints(a)
         p = self._p
         for _ in range(self.frame_skip):
             states = p.getJointStates(self._finger, self._joints)

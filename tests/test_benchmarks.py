@@ -162,3 +162,23 @@ def test_probe_reaching_scores_an_oracle_run_and_refuses_other_runs(tiny_checkpo
 def test_touch_information_states_hold_both_classes():
     r = probe_reaching.touch_information(24, steps=20)
     assert 0.0 < r["touching"] < 1.0 and 0.0 <= r["heldout_auc"] <= 1.0
+
+
+def test_settling_shows_the_finger_getting_closer_over_steps():
+    err = probe_reaching.settling(6)
+    assert err.shape == (6, 8) and np.median(err[:, -1]) < np.median(err[:, 0]) - 0.03  # > 3 cm closer after 8 steps
+
+
+def test_reward_dataset_lines_up_its_inputs_and_the_fit_learns_a_learnable_label():
+    d = probe_reaching.reward_dataset(6)
+    n = len(d["label"])
+    assert n == 6 * 24 and d["action"].shape == (n, 3) and set(d["label"].tolist()) <= {0.0, 1.0}
+    two = d["mask, 2 frames"]
+    torch.testing.assert_close(two[..., 11:], d["mask"])                 # the newest frame last
+    assert not torch.equal(two[..., :11], d["mask"])                      # the finger moved between the two
+    assert (d["state"][:, 0, 0] == 1).all() and (d["layout"][::24] == torch.arange(6)).all()
+    # a label its inputs determine (does the action turn the first joint past the middle?) is learned on held-out
+    # layouts; this checks the fit and the split, not ObjectReaching
+    d["label"] = (d["action"][:, 0] > 0).float()
+    r = probe_reaching.fit_reward_head(d, "state", steps=300)
+    assert r["heldout_auc"] > 0.9 and r["train_positives"] > 0
