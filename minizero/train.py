@@ -11,7 +11,7 @@ Run (from the repo root):
     python minizero/train.py --preset shapes2d --slots oracle  # Shapes2D: beats random after ~23 min
     python minizero/train.py --agent ez-v2                     # monolithic baseline, same loop
     python minizero/train.py --preset paper --device auto      # the paper's sizes (a GPU)
-    python minizero/train.py --run-dir runs/x --resume         # continue from runs/x/checkpoint.pt
+    python minizero/train.py --run-dir runs/x --resume         # continue runs/x/checkpoint.pt (same flags)
 The run directory gets progress.csv (the data of the paper's Fig. 2) and checkpoint.pt. Acting (the search on
 the learned model, batched self-play, evaluation) is in selfplay.py.
 """
@@ -387,6 +387,21 @@ def load_checkpoint(path: str, formats: tuple[str, ...] = (TRAIN_FORMAT,)) -> di
     return ck
 
 
+# What a resumed run may set anew; every other setting must be the checkpoint's.
+RESUME_MAY_CHANGE = {"resume", "run_dir", "env_steps", "eval_only", "eval_noise", "eval_episodes", "eval_interval",
+                     "checkpoint_interval", "threads", "device"}
+
+
+def check_resume_config(cfg: Config, saved: dict):
+    """--resume takes its settings from the command line: refuse one that differs from the run's own."""
+    now = dataclasses.asdict(cfg)
+    diff = [k for k, v in saved.items() if k in now and k not in RESUME_MAY_CHANGE and now[k] != v]
+    if diff:
+        flags = ", ".join(f"--{k.replace('_', '-')} {saved[k]!r} (given: {now[k]!r})" for k in diff)
+        raise ValueError(f"--resume: {cfg.run_dir} was trained with other settings: {flags}. Repeat the run's own "
+                         f"flags (only {', '.join(sorted(RESUME_MAY_CHANGE))} may change)")
+
+
 def train(cfg: Config) -> dict:
     device = pick_device(cfg.device)
     configure_cpu(cfg.threads)
@@ -396,6 +411,7 @@ def train(cfg: Config) -> dict:
     ck = load_checkpoint(ckpt_path) if cfg.resume else None
     counters = dict(env_steps=0, updates=0, resumes=0, wall_time=0.0)
     if ck is not None:
+        check_resume_config(cfg, ck["config"])
         counters = dict(ck["counters"], resumes=ck["counters"]["resumes"] + 1)
     # Partial episodes are not in the buffer: a resumed run starts fresh episodes (new seeds).
     play = SelfPlay(cfg, device, seed_offset=100 * counters["resumes"])

@@ -59,6 +59,10 @@ def test_resume_continues_counters(tmp_path):
     run_train(args + ["--env-steps", "30"], tmp_path)
     first_ck = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))
     first, first_timers = first_ck["counters"], first_ck["timers"]
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir", str(tmp_path)]
+                          + args + ["--env-steps", "60", "--resume", "--lr", "0.1"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode != 0 and "--lr 0.0003 (given: 0.1)" in proc.stderr, proc.stderr[-1500:]  # not silently
     run_train(args + ["--env-steps", "60", "--resume"], tmp_path)
     ck = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))
     c = ck["counters"]
