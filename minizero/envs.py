@@ -234,7 +234,7 @@ class ObjectReachingEnv(gym.Env):
             self._seg_lut[c + 1] = 2 + i
         self._view = p.computeViewMatrix(CAMERA_EYE, CAMERA_TARGET, [0, 0, 1])
         self._proj = p.computeProjectionMatrixFOV(CAMERA_FOV, 1.0, 0.05, 10.0)
-        self._cube_pos = np.zeros((self.num_cubes, 3))
+        self._cube_pos, self._cube_rgb = np.zeros((self.num_cubes, 3)), np.zeros((self.num_cubes, 3))
         self._target, self._t, self._last = 0, 0, None
 
     def reset(self, *, seed=None, options=None):
@@ -249,6 +249,7 @@ class ObjectReachingEnv(gym.Env):
             color = TARGET_COLOR if i == self._target else others[self.np_random.integers(len(others))]
             p.resetBasePositionAndOrientation(cube, pos.tolist(), [0, 0, 0, 1])
             p.changeVisualShape(cube, -1, rgbaColor=[*COLORS[color], 1.0])
+            self._cube_rgb[i] = COLORS[color]
         self._t = 0
         return self._observe(False)
 
@@ -305,9 +306,7 @@ class ObjectReachingEnv(gym.Env):
         states = self._p.getJointStates(self._finger, self._joints)
         out[0, 0], out[0, 2:5] = 1.0, 10.0 * self.tip_position()
         out[0, 8:11], out[0, 11:14] = [s[0] for s in states], [s[1] / 10.0 for s in states]
-        for i, cube in enumerate(self._cubes):
-            out[1 + i, 1], out[1 + i, 2:5] = 1.0, 10.0 * self._cube_pos[i]
-            out[1 + i, 5:8] = self._p.getVisualShapeData(cube)[0][7][:3]
+        out[1:, 1], out[1:, 2:5], out[1:, 5:8] = 1.0, 10.0 * self._cube_pos, self._cube_rgb
         return out
 
     def _observe(self, success: bool):

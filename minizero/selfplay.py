@@ -1,8 +1,9 @@
 """Acting (paper §3.2, §6): what the agent sees, the batched Gumbel search it acts with, self-play and evaluation.
 
 Observer turns env images into what the net reads: frozen slots (slots.py, §4.1), ground-truth object slots
-(`--slots oracle` from the masks, `--slots state` from the simulator's state; diagnostics) or raw images (EZ-V2). SelfPlay steps several envs as one search batch and
-hands finished episodes to the replay; evaluate plays 30 fixed-seed episodes without Gumbel noise (Fig. 2).
+(`--slots oracle` from the masks, `--slots state` from the simulator's state; diagnostics) or raw images (EZ-V2).
+SelfPlay steps several envs as one search batch and hands finished episodes to the replay; evaluate plays 30
+fixed-seed episodes without Gumbel noise (Fig. 2).
 train.py runs them; they read its Config.
 """
 from __future__ import annotations
@@ -100,6 +101,7 @@ class Observer:
         return x if self.stack == 1 else self._stacked(x)
 
     def _stacked(self, x: torch.Tensor) -> torch.Tensor:
+        """This step's x [E, ...] after each env's last stack - 1 ones, along the last axis."""
         if self.frames is None or self.frames[0].shape != x.shape:
             self.frames, self.fresh = [x.clone() for _ in range(self.stack - 1)], set()
         for i in self.fresh:  # a new episode: its history is its first observation

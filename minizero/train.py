@@ -118,8 +118,9 @@ class Config:
     frame_stack: int = 1
     """Observations per state, oldest first (selfplay.Observer): slots [K, n*D] | images with 3n channels. 1 = the
     paper's single frame (OZ-fork oc_cw.yaml n_stack 1; its EZ-V2 CausalWorld baseline, cw.yaml, stacks 3 frames).
-    Object Reaching's finger needs ~8 env steps to settle on a joint target, so where it goes
-    next depends on its velocity, which one frame does not show (data/results/README.md, session 7)."""
+    Object Reaching's finger needs ~8 env steps to settle on a joint target, so where it goes next depends on its
+    velocity, which one frame does not show; yet 2 frames of mask slots did not learn it (data/results/README.md,
+    session 7)."""
     head_width: int = 0
     """ObjectZero: node output width of the head GNNs (ReLU'd, summed over slots); 0 = slot size (OZ-fork)."""
     residual_dynamics: bool = False
