@@ -29,7 +29,7 @@ and the simulator's object states (--slots state).
     python benchmarks/probe_reaching.py --planners --episodes 100
     python benchmarks/probe_reaching.py runs/OR_x/checkpoint.pt --episodes 30
     python benchmarks/probe_reaching.py --touch-info 8000
-    python benchmarks/probe_reaching.py --settle 200 --reward-info 3000
+    python benchmarks/probe_reaching.py --settle 200 --reward-info 4000
 """
 import argparse
 import time
