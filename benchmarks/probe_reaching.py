@@ -24,7 +24,8 @@ from what each --slots kind shows: one state per layout (N layouts, after a rand
 actions labelled by the true simulator (16 uniform, 4 aimed at the target, 4 at random cubes); a reward GNNHead
 (transition form, as --reward-from transition) is fitted on 10 %, 30 % and all of 4/5 of the layouts and scored on
 the other 1/5 by AUC. Inputs: mask slots (--slots oracle), the same with the previous frame (--frame-stack 2),
-and the simulator's object states (--slots state).
+the same with each mask pooled to 8x8 or 16x16 appended (the mask's shape, which shows the finger's pose; --slots
+oracle-map), the shipped SLATE's slots (--slots learned) and the simulator's object states (--slots state).
 
     python benchmarks/probe_reaching.py --planners --episodes 100
     python benchmarks/probe_reaching.py runs/OR_x/checkpoint.pt --episodes 30
@@ -194,26 +195,41 @@ def settling(starts: int, steps: int = 8, seed: int = 0) -> np.ndarray:
     return err
 
 
-def reward_dataset(layouts: int, seed: int = 0) -> dict:
-    """Part 5's data: per layout one state after a random prefix that touched nothing, its inputs ("mask" [5, 11],
-    "mask, 2 frames" [5, 22] oldest first, "state" [5, 14]) repeated for 24 candidate actions, the actions [n, 3],
-    whether each touches the target ("label") and its layout index."""
-    from minizero import envs as E
-    env, rng = E.make_env("ObjectReaching").unwrapped, np.random.default_rng(seed)
-    out, n = {k: [] for k in ("mask", "mask, 2 frames", "state", "action", "label", "layout")}, 0
+INPUTS = ("mask", "mask, 2 frames", "mask + 8x8 map", "mask + 16x16 map", "slate", "state")
 
-    def mask_slots():
+
+def reward_dataset(layouts: int, seed: int = 0, slate: str = "data/slots/ObjectReaching_slate.pt") -> dict:
+    """Part 5's data: per layout one state after a random prefix that touched nothing and each kind of input
+    [layouts, 5 or 6, D]: "mask" (--slots oracle, D 11), "mask, 2 frames" (oldest first), "mask + GxG map" (the
+    masks pooled to G x G appended), "slate" (the shipped SLATE's slots, pre-initialised from the previous frame),
+    "state" (--slots state, D 14). Per candidate action (24 per layout): the action [n, 3], whether it touches the
+    target ("label") and its layout index ("layout")."""
+    from minizero import envs as E
+    from minizero.slots import SlotsExtractor
+    env, rng = E.make_env("ObjectReaching").unwrapped, np.random.default_rng(seed)
+    extractor = SlotsExtractor.from_checkpoint(slate, "cpu")
+    out, n = {k: [] for k in INPUTS + ("action", "label", "layout")}, 0
+
+    def mask_slots(grid=0):
         obs, info = env._observe(False)
-        return oracle_slots(obs[None], info["segmentation"][None], ORACLE_OBJECTS["ObjectReaching"])[0]
+        return obs, oracle_slots(obs[None], info["segmentation"][None], ORACLE_OBJECTS["ObjectReaching"], grid)[0]
 
     while n < layouts:
         env.reset(seed=seed * 100_000 + n)
         if any(env._simulate(rng.uniform(-1, 1, 3))[2] for _ in range(int(rng.integers(1, 41)))):
             continue  # touched a cube: that episode is over; draw again
-        prev = mask_slots()
+        prev_obs, prev = mask_slots()
         if env._simulate(rng.uniform(-1, 1, 3))[2]:
             continue
-        x, state = mask_slots(), torch.as_tensor(env.object_states())
+        obs, x = mask_slots()
+        out["mask"].append(x)
+        out["mask, 2 frames"].append(torch.cat([prev, x], -1))
+        out["mask + 8x8 map"].append(mask_slots(8)[1])
+        out["mask + 16x16 map"].append(mask_slots(16)[1])
+        extractor.reset()
+        extractor.step(prev_obs[None])
+        out["slate"].append(extractor.step(obs[None])[0])
+        out["state"].append(torch.as_tensor(env.object_states()))
         cands = list(rng.uniform(-1, 1, (16, 3)))
         for cube in [env._target] * 4 + list(rng.integers(0, 4, 4)):
             point = env._cube_pos[cube] + rng.uniform(-0.04, 0.04, 3)
@@ -222,12 +238,8 @@ def reward_dataset(layouts: int, seed: int = 0) -> dict:
             cands.append(np.clip(E.joints_to_action(q), -1, 1))
         for a in cands:
             out["label"].append(float(env.peek(a)[1]))
-        m = len(cands)
-        out["mask"] += [x] * m
-        out["mask, 2 frames"] += [torch.cat([prev, x], -1)] * m
-        out["state"] += [state] * m
         out["action"].append(torch.as_tensor(np.stack(cands), dtype=torch.float32))
-        out["layout"] += [n] * m
+        out["layout"] += [n] * len(cands)
         n += 1
     env.close()
     return {k: torch.cat(v) if k == "action" else torch.stack(v) if torch.is_tensor(v[0]) else torch.tensor(v)
@@ -238,7 +250,8 @@ def fit_reward_head(data: dict, key: str, share: float = 1.0, steps: int = 6000,
     """Fit a reward GNNHead (BCE) on data[key] and the actions of `share` of the training layouts (layout % 5 != 4);
     held-out AUC on the layouts % 5 == 4."""
     from minizero.gnn import GNNHead
-    X, A, y, layout = data[key].float(), data["action"], data["label"], data["layout"]
+    A, y, layout = data["action"], data["label"], data["layout"]
+    X = data[key].float()[layout]  # each candidate's state, as train.py feeds it (no rescaling)
     test = layout % 5 == 4
     train = torch.nonzero(~test & (layout % 100 < 100 * share))[:, 0]
     torch.manual_seed(seed)
@@ -266,6 +279,7 @@ def main():
     p.add_argument("--settle", type=int, default=0, help="part 4 from this many starts")
     p.add_argument("--reward-info", type=int, default=0, help="part 5 on this many layouts")
     p.add_argument("--steps", type=int, default=6000, help="part 5: Adam steps per fit")
+    p.add_argument("--inputs", nargs="+", default=list(INPUTS), choices=INPUTS, help="part 5: the inputs to fit")
     a = p.parse_args()
     torch.set_num_threads(1)
     if a.planners:
@@ -290,9 +304,9 @@ def main():
         data = reward_dataset(a.reward_info)
         print(f"reward info: {a.reward_info} layouts, {len(data['label'])} candidates, {data['label'].mean():.4f} "
               f"touch the target ({time.perf_counter() - t0:.0f} s)", flush=True)
-        for key in ("mask", "mask, 2 frames", "state"):
+        for key in a.inputs:
             fits = [fit_reward_head(data, key, share, a.steps) for share in (0.1, 0.3, 1.0)]
-            print(f"  {key:15s} held-out AUC " + ", ".join(f"{f['heldout_auc']:.3f} ({f['train_positives']} positives)"
+            print(f"  {key:17s} held-out AUC " + ", ".join(f"{f['heldout_auc']:.3f} ({f['train_positives']} positives)"
                                                       for f in fits), flush=True)
 
 

@@ -56,9 +56,13 @@ class Config:
     """Frozen slots extractor (objectzero only); default: the env's entry in SHIPPED_SLOTS."""
     slots: str = "learned"
     """learned (the frozen extractor above) | oracle (ground-truth object slots from the simulator's masks: an
-    upper bound that checks the learner apart from the encoder; not an image-only agent) | state (ObjectReaching:
+    upper bound that checks the learner apart from the encoder; not an image-only agent) | oracle-map (the same with
+    each object's mask pooled to --map-grid squared cells appended: the mask's shape, e.g. the finger's pose, as a
+    perfect segmentation of the image shows it) | state (ObjectReaching:
     each object's simulator state, envs.ObjectReachingEnv.object_states: fingertip, joint angles and velocities,
     cube positions and colours; checks the learner where the masks' summary of the finger is too coarse)."""
+    map_grid: int = 8
+    """--slots oracle-map: each mask is average-pooled to map_grid x map_grid cells."""
     env_steps: int = 30_000
     """Total environment steps (summed over self-play envs)."""
     num_envs: int = 4
@@ -215,8 +219,10 @@ def validate(cfg: Config) -> Config:
         raise ValueError("--eval-only evaluates an existing checkpoint: add --resume and its --run-dir")
     if not cfg.run_dir:
         cfg.run_dir = os.path.join("runs", f"{cfg.env}_{cfg.agent}_s{cfg.seed}")
-    if cfg.slots not in ("learned", "oracle", "state"):
-        raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned, oracle or state")
+    if cfg.slots not in ("learned", "oracle", "oracle-map", "state"):
+        raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned, oracle, oracle-map or state")
+    if cfg.slots == "oracle-map" and not 1 <= cfg.map_grid <= 64:
+        raise ValueError(f"--map-grid {cfg.map_grid} must be in 1..64 (cells per side of each pooled mask)")
     if cfg.slots != "learned" and cfg.agent != "objectzero":
         raise ValueError(f"--slots {cfg.slots} needs --agent objectzero (EZ-V2 reads pixels)")
     if cfg.slots == "state" and cfg.env != "ObjectReaching":

@@ -175,6 +175,31 @@ def test_oracle_slots_read_the_masks():
     assert torch.isclose(size, torch.tensor(8 / 64).sqrt())
     torch.testing.assert_close(s[0, 0, 8:], torch.tensor([1.0, 0.0, 0.2]))
     assert torch.equal(s[0, 1], torch.zeros(11))   # an absent object is all zeros
+    m = selfplay.oracle_slots(obs.numpy(), seg.numpy(), 2, grid=4)   # + each mask pooled to 4 x 4 cells of 2 x 2
+    torch.testing.assert_close(m[..., :11], s)
+    expect = torch.zeros(4, 4)
+    expect[0, 2:] = 1                              # object 1 fills cells (0, 2) and (0, 3), nothing else
+    torch.testing.assert_close(m[0, 0, 11:], expect.flatten())
+    assert m.shape == (1, 2, 27) and torch.equal(m[0, 1], torch.zeros(27))
+
+
+def test_oracle_map_slots_show_the_finger_s_pose_and_train(tmp_path):
+    """--slots oracle-map appends each pooled mask; the finger's map changes when it moves and a tiny run trains."""
+    with pytest.raises(ValueError, match="--map-grid 0 must be in 1..64"):
+        train.parse_config(["--slots", "oracle-map", "--map-grid", "0", "--run-dir", str(tmp_path)])
+    cfg = train.parse_config(["--slots", "oracle-map", "--map-grid", "4", "--run-dir", str(tmp_path)])
+    play = selfplay.SelfPlay(cfg, torch.device("cpu"), seed_offset=0)
+    x = play.observer(play.obs, play.aux)
+    assert x.shape == (cfg.num_envs, 5, 27)
+    torch.testing.assert_close(x[..., 11:].sum(-1) / 16, x[..., 7] ** 2)   # pooled mask sums to the area share
+    env = play.envs[0].unwrapped
+    for _ in range(3):
+        env._simulate([1.0, -1.0, 1.0])
+    obs, info = env._observe(False)
+    y = selfplay.oracle_slots(obs[None], info["segmentation"][None], 5, 4)[0]
+    assert (y[0, 11:] - x[0, 0, 11:]).abs().sum() > 0.05          # the finger moved: its map moved
+    run_train(["--slots", "oracle-map", "--map-grid", "4", "--env-steps", "40"] + TINY, tmp_path / "run")
+    assert train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))["net_config"]["slot_dim"] == 27
 
 
 def test_oracle_slots_need_objectzero(tmp_path):
