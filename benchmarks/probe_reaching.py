@@ -33,6 +33,7 @@ oracle-map), the shipped SLATE's slots (--slots learned) and the simulator's obj
     python benchmarks/probe_reaching.py --settle 200 --reward-info 4000
 """
 import argparse
+import os
 import time
 
 import numpy as np
@@ -195,14 +196,15 @@ def settling(starts: int, steps: int = 8, seed: int = 0) -> np.ndarray:
     return err
 
 
-INPUTS = ("mask", "mask, 2 frames", "mask + 8x8 map", "mask + 16x16 map", "slate", "state")
+INPUTS = ("mask", "mask, 2 frames", "mask + 8x8 map", "mask + 16x16 map", "mask + 16x16 map, 2 frames", "slate",
+          "state", "state without velocities")
 
 
 def reward_dataset(layouts: int, seed: int = 0, slate: str = "data/slots/ObjectReaching_slate.pt") -> dict:
     """Part 5's data: per layout one state after a random prefix that touched nothing and each kind of input
     [layouts, 5 or 6, D]: "mask" (--slots oracle, D 11), "mask, 2 frames" (oldest first), "mask + GxG map" (the
-    masks pooled to G x G appended), "slate" (the shipped SLATE's slots, pre-initialised from the previous frame),
-    "state" (--slots state, D 14). Per candidate action (24 per layout): the action [n, 3], whether it touches the
+    masks pooled to G x G appended; --slots oracle-map), "slate" (the shipped SLATE's slots, pre-initialised from
+    the previous frame), "state" (--slots state, D 14) and the state without its joint velocities. Per candidate action (24 per layout): the action [n, 3], whether it touches the
     target ("label") and its layout index ("layout")."""
     from minizero import envs as E
     from minizero.slots import SlotsExtractor
@@ -219,6 +221,7 @@ def reward_dataset(layouts: int, seed: int = 0, slate: str = "data/slots/ObjectR
         if any(env._simulate(rng.uniform(-1, 1, 3))[2] for _ in range(int(rng.integers(1, 41)))):
             continue  # touched a cube: that episode is over; draw again
         prev_obs, prev = mask_slots()
+        prev_map = mask_slots(16)[1]
         if env._simulate(rng.uniform(-1, 1, 3))[2]:
             continue
         obs, x = mask_slots()
@@ -226,10 +229,12 @@ def reward_dataset(layouts: int, seed: int = 0, slate: str = "data/slots/ObjectR
         out["mask, 2 frames"].append(torch.cat([prev, x], -1))
         out["mask + 8x8 map"].append(mask_slots(8)[1])
         out["mask + 16x16 map"].append(mask_slots(16)[1])
+        out["mask + 16x16 map, 2 frames"].append(torch.cat([prev_map, out["mask + 16x16 map"][-1]], -1))
         extractor.reset()
         extractor.step(prev_obs[None])
         out["slate"].append(extractor.step(obs[None])[0])
         out["state"].append(torch.as_tensor(env.object_states()))
+        out["state without velocities"].append(out["state"][-1][:, :11])
         cands = list(rng.uniform(-1, 1, (16, 3)))
         for cube in [env._target] * 4 + list(rng.integers(0, 4, 4)):
             point = env._cube_pos[cube] + rng.uniform(-0.04, 0.04, 3)
@@ -279,6 +284,7 @@ def main():
     p.add_argument("--settle", type=int, default=0, help="part 4 from this many starts")
     p.add_argument("--reward-info", type=int, default=0, help="part 5 on this many layouts")
     p.add_argument("--steps", type=int, default=6000, help="part 5: Adam steps per fit")
+    p.add_argument("--cache", default="", help="part 5: keep the dataset in this .pt file and reuse it")
     p.add_argument("--inputs", nargs="+", default=list(INPUTS), choices=INPUTS, help="part 5: the inputs to fit")
     a = p.parse_args()
     torch.set_num_threads(1)
@@ -301,7 +307,15 @@ def main():
               f"{np.round((err < 0.021).mean(0), 2).tolist()}")
     if a.reward_info:
         t0 = time.perf_counter()
-        data = reward_dataset(a.reward_info)
+        if a.cache and os.path.exists(a.cache):
+            data = torch.load(a.cache, weights_only=True)
+            if len(data["layout"]) != 24 * a.reward_info or set(data) != set(INPUTS + ("action", "label", "layout")):
+                raise ValueError(f"--cache {a.cache} holds another dataset; delete it or pass another path")
+        else:
+            data = reward_dataset(a.reward_info)
+            if a.cache:
+                torch.save(data, a.cache + ".tmp")
+                os.replace(a.cache + ".tmp", a.cache)
         print(f"reward info: {a.reward_info} layouts, {len(data['label'])} candidates, {data['label'].mean():.4f} "
               f"touch the target ({time.perf_counter() - t0:.0f} s)", flush=True)
         for key in a.inputs:

@@ -177,6 +177,12 @@ def test_reward_dataset_lines_up_its_inputs_and_the_fit_learns_a_learnable_label
     torch.testing.assert_close(two[..., 11:], d["mask"])                 # the newest frame last
     assert not torch.equal(two[..., :11], d["mask"])                      # the finger moved between the two
     assert (d["state"][:, 0, 0] == 1).all() and (d["layout"][::24] == torch.arange(6)).all()
+    for g in (8, 16):                                                     # mask slots, then the pooled masks
+        torch.testing.assert_close(d[f"mask + {g}x{g} map"][..., :11], d["mask"])
+        assert d[f"mask + {g}x{g} map"].shape == (6, 5, 11 + g * g)
+    torch.testing.assert_close(d["mask + 16x16 map, 2 frames"][..., 267:], d["mask + 16x16 map"])
+    torch.testing.assert_close(d["state without velocities"], d["state"][..., :11])
+    assert d["slate"].shape == (6, 6, 64) and torch.isfinite(d["slate"]).all()
     # a label its inputs determine (does the action turn the first joint past the middle?) is learned on held-out
     # layouts; this checks the fit and the split, not ObjectReaching
     d["label"] = (d["action"][:, 0] > 0).float()
