@@ -25,12 +25,14 @@ actions labelled by the true simulator (16 uniform, 4 aimed at the target, 4 at 
 (transition form, as --reward-from transition) is fitted on 10 %, 30 % and all of 4/5 of the layouts and scored on
 the other 1/5 by AUC. Inputs: mask slots (--slots oracle), the same with the previous frame (--frame-stack 2),
 the same with each mask pooled to 8x8 or 16x16 appended (the mask's shape, which shows the finger's pose; --slots
-oracle-map), the shipped SLATE's slots (--slots learned) and the simulator's object states (--slots state).
+oracle-map; the 16x16 one also with the previous frame), the shipped SLATE's slots (--slots learned) and the
+simulator's object states (--slots state), also without their joint velocities. --cache keeps the dataset.
 
     python benchmarks/probe_reaching.py --planners --episodes 100
     python benchmarks/probe_reaching.py runs/OR_x/checkpoint.pt --episodes 30
     python benchmarks/probe_reaching.py --touch-info 8000
     python benchmarks/probe_reaching.py --settle 200 --reward-info 4000
+    python benchmarks/probe_reaching.py --reward-info 4000 --cache scratch/reward_info_4000.pt --inputs slate state
 """
 import argparse
 import os
