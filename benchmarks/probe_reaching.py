@@ -26,7 +26,8 @@ actions labelled by the true simulator (16 uniform, 4 aimed at the target, 4 at 
 the other 1/5 by AUC. Inputs: mask slots (--slots oracle), the same with the previous frame (--frame-stack 2),
 the same with each mask pooled to 8x8 or 16x16 appended (the mask's shape, which shows the finger's pose; --slots
 oracle-map; the 16x16 one also with the previous frame), the shipped SLATE's slots (--slots learned) and the
-simulator's object states (--slots state), also without their joint velocities. --cache keeps the dataset.
+simulator's object states (--slots state), also without their joint velocities (one frame or two). --cache keeps
+the dataset.
 
     python benchmarks/probe_reaching.py --planners --episodes 100
     python benchmarks/probe_reaching.py runs/OR_x/checkpoint.pt --episodes 30
@@ -199,14 +200,15 @@ def settling(starts: int, steps: int = 8, seed: int = 0) -> np.ndarray:
 
 
 INPUTS = ("mask", "mask, 2 frames", "mask + 8x8 map", "mask + 16x16 map", "mask + 16x16 map, 2 frames", "slate",
-          "state", "state without velocities")
+          "state", "state without velocities", "state without velocities, 2 frames")
 
 
 def reward_dataset(layouts: int, seed: int = 0, slate: str = "data/slots/ObjectReaching_slate.pt") -> dict:
     """Part 5's data: per layout one state after a random prefix that touched nothing and each kind of input
     [layouts, 5 or 6, D]: "mask" (--slots oracle, D 11), "mask, 2 frames" (oldest first), "mask + GxG map" (the
     masks pooled to G x G appended; --slots oracle-map), "slate" (the shipped SLATE's slots, pre-initialised from
-    the previous frame), "state" (--slots state, D 14) and the state without its joint velocities. Per candidate action (24 per layout): the action [n, 3], whether it touches the
+    the previous frame), "state" (--slots state, D 14) and the state without its joint velocities (this frame, or the
+previous and this one). Per candidate action (24 per layout): the action [n, 3], whether it touches the
     target ("label") and its layout index ("layout")."""
     from minizero import envs as E
     from minizero.slots import SlotsExtractor
@@ -223,7 +225,7 @@ def reward_dataset(layouts: int, seed: int = 0, slate: str = "data/slots/ObjectR
         if any(env._simulate(rng.uniform(-1, 1, 3))[2] for _ in range(int(rng.integers(1, 41)))):
             continue  # touched a cube: that episode is over; draw again
         prev_obs, prev = mask_slots()
-        prev_map = mask_slots(16)[1]
+        prev_map, prev_state = mask_slots(16)[1], torch.as_tensor(env.object_states())
         if env._simulate(rng.uniform(-1, 1, 3))[2]:
             continue
         obs, x = mask_slots()
@@ -237,6 +239,7 @@ def reward_dataset(layouts: int, seed: int = 0, slate: str = "data/slots/ObjectR
         out["slate"].append(extractor.step(obs[None])[0])
         out["state"].append(torch.as_tensor(env.object_states()))
         out["state without velocities"].append(out["state"][-1][:, :11])
+        out["state without velocities, 2 frames"].append(torch.cat([prev_state[:, :11], out["state"][-1][:, :11]], -1))
         cands = list(rng.uniform(-1, 1, (16, 3)))
         for cube in [env._target] * 4 + list(rng.integers(0, 4, 4)):
             point = env._cube_pos[cube] + rng.uniform(-0.04, 0.04, 3)

@@ -182,6 +182,8 @@ def test_reward_dataset_lines_up_its_inputs_and_the_fit_learns_a_learnable_label
         assert d[f"mask + {g}x{g} map"].shape == (6, 5, 11 + g * g)
     torch.testing.assert_close(d["mask + 16x16 map, 2 frames"][..., 267:], d["mask + 16x16 map"])
     torch.testing.assert_close(d["state without velocities"], d["state"][..., :11])
+    torch.testing.assert_close(d["state without velocities, 2 frames"][..., 11:], d["state"][..., :11])
+    assert not torch.equal(d["state without velocities, 2 frames"][:, 0, :11], d["state"][:, 0, :11])  # it moved
     assert d["slate"].shape == (6, 6, 64) and torch.isfinite(d["slate"]).all()
     # a label its inputs determine (does the action turn the first joint past the middle?) is learned on held-out
     # layouts; this checks the fit and the split, not ObjectReaching
