@@ -1,7 +1,8 @@
 """Acting (paper §3.2, §6): what the agent sees, the batched Gumbel search it acts with, self-play and evaluation.
 
 Observer turns env images into what the net reads: frozen slots (slots.py, §4.1), ground-truth object slots
-(`--slots oracle | oracle-map` from the masks, `--slots state` from the simulator's state; diagnostics) or raw images (EZ-V2).
+(`--slots oracle | oracle-map` from the masks, `--slots state` from the simulator's state; diagnostics) or raw
+images (EZ-V2).
 SelfPlay steps several envs as one search batch and hands finished episodes to the replay; evaluate plays 30
 fixed-seed episodes without Gumbel noise (Fig. 2).
 train.py runs them; they read its Config.
