@@ -207,8 +207,8 @@ def reward_dataset(layouts: int, seed: int = 0, slate: str = "data/slots/ObjectR
     """Part 5's data: per layout one state after a random prefix that touched nothing and each kind of input
     [layouts, 5 or 6, D]: "mask" (--slots oracle, D 11), "mask, 2 frames" (oldest first), "mask + GxG map" (the
     masks pooled to G x G appended; --slots oracle-map), "slate" (the shipped SLATE's slots, pre-initialised from
-    the previous frame), "state" (--slots state, D 14) and the state without its joint velocities (this frame, or the
-previous and this one). Per candidate action (24 per layout): the action [n, 3], whether it touches the
+    the previous frame), "state" (--slots state, D 14) and the state without its joint velocities (this frame, or
+    the previous and this one). Per candidate action (24 per layout): the action [n, 3], whether it touches the
     target ("label") and its layout index ("layout")."""
     from minizero import envs as E
     from minizero.slots import SlotsExtractor
