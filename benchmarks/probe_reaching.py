@@ -214,32 +214,34 @@ def reward_dataset(layouts: int, seed: int = 0, slate: str = "data/slots/ObjectR
     from minizero.slots import SlotsExtractor
     env, rng = E.make_env("ObjectReaching").unwrapped, np.random.default_rng(seed)
     extractor = SlotsExtractor.from_checkpoint(slate, "cpu")
+    torch.manual_seed(seed)  # the SLATE slots' initial sample
     out, n = {k: [] for k in INPUTS + ("action", "label", "layout")}, 0
 
-    def mask_slots(grid=0):
+    def frame():  # one render: the image, the object states and the mask slots without / with 8x8 and 16x16 maps
         obs, info = env._observe(False)
-        return obs, oracle_slots(obs[None], info["segmentation"][None], ORACLE_OBJECTS["ObjectReaching"], grid)[0]
+        seg, n_obj = info["segmentation"][None], ORACLE_OBJECTS["ObjectReaching"]
+        slots = {g: oracle_slots(obs[None], seg, n_obj, g)[0] for g in (0, 8, 16)}
+        return obs, torch.as_tensor(info["object_state"]), slots
 
     while n < layouts:
         env.reset(seed=seed * 100_000 + n)
         if any(env._simulate(rng.uniform(-1, 1, 3))[2] for _ in range(int(rng.integers(1, 41)))):
             continue  # touched a cube: that episode is over; draw again
-        prev_obs, prev = mask_slots()
-        prev_map, prev_state = mask_slots(16)[1], torch.as_tensor(env.object_states())
+        prev_obs, prev_state, prev = frame()
         if env._simulate(rng.uniform(-1, 1, 3))[2]:
             continue
-        obs, x = mask_slots()
-        out["mask"].append(x)
-        out["mask, 2 frames"].append(torch.cat([prev, x], -1))
-        out["mask + 8x8 map"].append(mask_slots(8)[1])
-        out["mask + 16x16 map"].append(mask_slots(16)[1])
-        out["mask + 16x16 map, 2 frames"].append(torch.cat([prev_map, out["mask + 16x16 map"][-1]], -1))
+        obs, state, x = frame()
+        out["mask"].append(x[0])
+        out["mask, 2 frames"].append(torch.cat([prev[0], x[0]], -1))
+        out["mask + 8x8 map"].append(x[8])
+        out["mask + 16x16 map"].append(x[16])
+        out["mask + 16x16 map, 2 frames"].append(torch.cat([prev[16], x[16]], -1))
         extractor.reset()
         extractor.step(prev_obs[None])
         out["slate"].append(extractor.step(obs[None])[0])
-        out["state"].append(torch.as_tensor(env.object_states()))
-        out["state without velocities"].append(out["state"][-1][:, :11])
-        out["state without velocities, 2 frames"].append(torch.cat([prev_state[:, :11], out["state"][-1][:, :11]], -1))
+        out["state"].append(state)
+        out["state without velocities"].append(state[:, :11])
+        out["state without velocities, 2 frames"].append(torch.cat([prev_state[:, :11], state[:, :11]], -1))
         cands = list(rng.uniform(-1, 1, (16, 3)))
         for cube in [env._target] * 4 + list(rng.integers(0, 4, 4)):
             point = env._cube_pos[cube] + rng.uniform(-0.04, 0.04, 3)
@@ -260,8 +262,7 @@ def fit_reward_head(data: dict, key: str, share: float = 1.0, steps: int = 6000,
     """Fit a reward GNNHead (BCE) on data[key] and the actions of `share` of the training layouts (layout % 5 != 4);
     held-out AUC on the layouts % 5 == 4."""
     from minizero.gnn import GNNHead
-    A, y, layout = data["action"], data["label"], data["layout"]
-    X = data[key].float()[layout]  # each candidate's state, as train.py feeds it (no rescaling)
+    X, A, y, layout = data[key].float(), data["action"], data["label"], data["layout"]  # X per layout, unscaled
     test = layout % 5 == 4
     train = torch.nonzero(~test & (layout % 100 < 100 * share))[:, 0]
     torch.manual_seed(seed)
@@ -269,12 +270,12 @@ def fit_reward_head(data: dict, key: str, share: float = 1.0, steps: int = 6000,
     opt = torch.optim.Adam(head.parameters(), 1e-3)
     for _ in range(steps):
         i = train[torch.randint(0, len(train), (256,))]
-        loss = torch.nn.functional.binary_cross_entropy_with_logits(head(X[i], A[i])[:, 0], y[i])
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(head(X[layout[i]], A[i])[:, 0], y[i])
         opt.zero_grad()
         loss.backward()
         opt.step()
     with torch.no_grad():
-        score = torch.cat([head(X[j:j + 4096], A[j:j + 4096])[:, 0] for j in range(0, len(y), 4096)])
+        score = torch.cat([head(X[layout[j:j + 4096]], A[j:j + 4096])[:, 0] for j in range(0, len(y), 4096)])
     pos, neg = test & (y == 1), test & (y == 0)
     return dict(train_positives=int(y[train].sum()), heldout_auc=auc(score[pos], score[neg]) if pos.any() else float("nan"))
 

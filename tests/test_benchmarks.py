@@ -185,6 +185,10 @@ def test_reward_dataset_lines_up_its_inputs_and_the_fit_learns_a_learnable_label
     torch.testing.assert_close(d["state without velocities, 2 frames"][..., 11:], d["state"][..., :11])
     assert not torch.equal(d["state without velocities, 2 frames"][:, 0, :11], d["state"][:, 0, :11])  # it moved
     assert d["slate"].shape == (6, 6, 64) and torch.isfinite(d["slate"]).all()
+    torch.randn(3)                                                        # another global torch RNG state
+    again = probe_reaching.reward_dataset(2)                              # the same seed: the same inputs
+    torch.testing.assert_close(again["slate"], d["slate"][:2])
+    torch.testing.assert_close(again["mask + 16x16 map"], d["mask + 16x16 map"][:2])
     # a label its inputs determine (does the action turn the first joint past the middle?) is learned on held-out
     # layouts; this checks the fit and the split, not ObjectReaching
     d["label"] = (d["action"][:, 0] > 0).float()
