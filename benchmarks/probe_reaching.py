@@ -25,15 +25,16 @@ actions labelled by the true simulator (16 uniform, 4 aimed at the target, 4 at 
 (transition form, as --reward-from transition) is fitted on 10 %, 30 % and all of 4/5 of the layouts and scored on
 the other 1/5 by AUC. Inputs: mask slots (--slots oracle), the same with the previous frame (--frame-stack 2),
 the same with each mask pooled to 8x8 or 16x16 appended (the mask's shape, which shows the finger's pose; --slots
-oracle-map; the 16x16 one also with the previous frame), the shipped SLATE's slots (--slots learned) and the
-simulator's object states (--slots state), also without their joint velocities (one frame or two). --cache keeps
-the dataset.
+oracle-map; the 16x16 one also with the previous frame), a SLATE's slots (--slots learned; --slate, default the
+shipped one; one frame or two) and the simulator's object states (--slots state), also without their joint
+velocities (one frame or two). --cache keeps the dataset.
 
     python benchmarks/probe_reaching.py --planners --episodes 100
     python benchmarks/probe_reaching.py runs/OR_x/checkpoint.pt --episodes 30
     python benchmarks/probe_reaching.py --touch-info 8000
     python benchmarks/probe_reaching.py --settle 200 --reward-info 4000
     python benchmarks/probe_reaching.py --reward-info 4000 --cache scratch/reward_info_4000.pt --inputs slate state
+    python benchmarks/probe_reaching.py --reward-info 4000 --slate runs/slots/x.pt --inputs slate "slate, 2 frames"
 """
 import argparse
 import os
@@ -200,14 +201,15 @@ def settling(starts: int, steps: int = 8, seed: int = 0) -> np.ndarray:
 
 
 INPUTS = ("mask", "mask, 2 frames", "mask + 8x8 map", "mask + 16x16 map", "mask + 16x16 map, 2 frames", "slate",
-          "state", "state without velocities", "state without velocities, 2 frames")
+          "slate, 2 frames", "state", "state without velocities", "state without velocities, 2 frames")
+SHIPPED_SLATE = "data/slots/ObjectReaching_slate.pt"
 
 
-def reward_dataset(layouts: int, seed: int = 0, slate: str = "data/slots/ObjectReaching_slate.pt") -> dict:
+def reward_dataset(layouts: int, seed: int = 0, slate: str = SHIPPED_SLATE) -> dict:
     """Part 5's data: per layout one state after a random prefix that touched nothing and each kind of input
     [layouts, 5 or 6, D]: "mask" (--slots oracle, D 11), "mask, 2 frames" (oldest first), "mask + GxG map" (the
-    masks pooled to G x G appended; --slots oracle-map), "slate" (the shipped SLATE's slots, pre-initialised from
-    the previous frame), "state" (--slots state, D 14) and the state without its joint velocities (this frame, or
+    masks pooled to G x G appended; --slots oracle-map), "slate" (the slots of the SLATE checkpoint `slate`,
+    pre-initialised from the previous frame; "slate, 2 frames" with the previous frame's slots), "state" (--slots state, D 14) and the state without its joint velocities (this frame, or
     the previous and this one). Per candidate action (24 per layout): the action [n, 3], whether it touches the
     target ("label") and its layout index ("layout")."""
     from minizero import envs as E
@@ -237,8 +239,9 @@ def reward_dataset(layouts: int, seed: int = 0, slate: str = "data/slots/ObjectR
         out["mask + 16x16 map"].append(x[16])
         out["mask + 16x16 map, 2 frames"].append(torch.cat([prev[16], x[16]], -1))
         extractor.reset()
-        extractor.step(prev_obs[None])
+        prev_slate = extractor.step(prev_obs[None])[0]
         out["slate"].append(extractor.step(obs[None])[0])
+        out["slate, 2 frames"].append(torch.cat([prev_slate, out["slate"][-1]], -1))
         out["state"].append(state)
         out["state without velocities"].append(state[:, :11])
         out["state without velocities, 2 frames"].append(torch.cat([prev_state[:, :11], state[:, :11]], -1))
@@ -254,8 +257,9 @@ def reward_dataset(layouts: int, seed: int = 0, slate: str = "data/slots/ObjectR
         out["layout"] += [n] * len(cands)
         n += 1
     env.close()
-    return {k: torch.cat(v) if k == "action" else torch.stack(v) if torch.is_tensor(v[0]) else torch.tensor(v)
+    data = {k: torch.cat(v) if k == "action" else torch.stack(v) if torch.is_tensor(v[0]) else torch.tensor(v)
             for k, v in out.items()}
+    return data | {"slate_checkpoint": slate}
 
 
 def fit_reward_head(data: dict, key: str, share: float = 1.0, steps: int = 6000, seed: int = 0) -> dict:
@@ -291,6 +295,7 @@ def main():
     p.add_argument("--reward-info", type=int, default=0, help="part 5 on this many layouts")
     p.add_argument("--steps", type=int, default=6000, help="part 5: Adam steps per fit")
     p.add_argument("--cache", default="", help="part 5: keep the dataset in this .pt file and reuse it")
+    p.add_argument("--slate", default=SHIPPED_SLATE, help="part 5: the SLATE checkpoint of the slate inputs")
     p.add_argument("--inputs", nargs="+", default=list(INPUTS), choices=INPUTS, help="part 5: the inputs to fit")
     a = p.parse_args()
     torch.set_num_threads(1)
@@ -315,10 +320,12 @@ def main():
         t0 = time.perf_counter()
         if a.cache and os.path.exists(a.cache):
             data = torch.load(a.cache, weights_only=True)
-            if len(data["layout"]) != 24 * a.reward_info or set(data) != set(INPUTS + ("action", "label", "layout")):
-                raise ValueError(f"--cache {a.cache} holds another dataset; delete it or pass another path")
+            if (len(data["layout"]) != 24 * a.reward_info or data.get("slate_checkpoint") != a.slate
+                    or set(data) != set(INPUTS + ("action", "label", "layout", "slate_checkpoint"))):
+                raise ValueError(f"--cache {a.cache} holds another dataset (layouts, inputs or --slate); delete it "
+                                 "or pass another path")
         else:
-            data = reward_dataset(a.reward_info)
+            data = reward_dataset(a.reward_info, slate=a.slate)
             if a.cache:
                 torch.save(data, a.cache + ".tmp")
                 os.replace(a.cache + ".tmp", a.cache)

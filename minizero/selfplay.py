@@ -1,8 +1,8 @@
 """Acting (paper §3.2, §6): what the agent sees, the batched Gumbel search it acts with, self-play and evaluation.
 
 Observer turns env images into what the net reads: frozen slots (slots.py, §4.1), ground-truth object slots
-(`--slots oracle | oracle-map` from the masks, `--slots state` from the simulator's state; diagnostics) or raw
-images (EZ-V2).
+(`--slots oracle | oracle-map` from the masks, `--slots state | state-pose` from the simulator's state;
+diagnostics) or raw images (EZ-V2).
 SelfPlay steps several envs as one search batch and hands finished episodes to the replay; evaluate plays 30
 fixed-seed episodes without Gumbel noise (Fig. 2).
 train.py runs them; they read its Config.
@@ -66,10 +66,11 @@ class Observer:
     def __init__(self, cfg: Config, device: torch.device):
         self.device, self.extractor, self.oracle, self.grid = device, None, 0, 0
         self.stack, self.frames, self.fresh = cfg.frame_stack, None, set()
-        self.state = cfg.agent == "objectzero" and cfg.slots == "state"
-        self.info_key = "object_state" if self.state else "segmentation"
-        if self.state:  # ObjectReaching only (train.validate)
-            self.num_slots, self.slot_dim = 5, 14 * self.stack
+        # --slots state: all 14 numbers per object; state-pose: the first 11 (no joint velocities)
+        self.state_dims = {"state": 14, "state-pose": 11}.get(cfg.slots, 0) if cfg.agent == "objectzero" else 0
+        self.info_key = "object_state" if self.state_dims else "segmentation"
+        if self.state_dims:  # ObjectReaching only (train.validate)
+            self.num_slots, self.slot_dim = 5, self.state_dims * self.stack
         elif cfg.agent == "objectzero" and cfg.slots in ("oracle", "oracle-map"):
             self.oracle, self.grid = ORACLE_OBJECTS[cfg.env], cfg.map_grid if cfg.slots == "oracle-map" else 0
             self.num_slots, self.slot_dim = self.oracle, (11 + self.grid ** 2) * self.stack
@@ -95,8 +96,8 @@ class Observer:
     def __call__(self, obs: np.ndarray, aux: np.ndarray | None = None) -> torch.Tensor:
         """uint8 [E, H, W, 3] and info[self.info_key] per env (masks [E, H, W]; object states [E, K, 14]) ->
         slots [E, K, D] | images."""
-        if self.state:
-            x = torch.tensor(aux, dtype=torch.float32, device=self.device)
+        if self.state_dims:
+            x = torch.tensor(aux[..., :self.state_dims], dtype=torch.float32, device=self.device)
         elif self.oracle:
             x = oracle_slots(obs, aux, self.oracle, self.grid).to(self.device)
         elif self.extractor is None:  # a copy: the caller's obs array is overwritten by the next step

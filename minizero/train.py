@@ -60,7 +60,9 @@ class Config:
     each object's mask pooled to --map-grid squared cells appended: the mask's shape, e.g. the finger's pose, as a
     perfect segmentation of the image shows it) | state (ObjectReaching:
     each object's simulator state, envs.ObjectReachingEnv.object_states: fingertip, joint angles and velocities,
-    cube positions and colours; checks the learner where the masks' summary of the finger is too coarse)."""
+    cube positions and colours; checks the learner where the masks' summary of the finger is too coarse) |
+    state-pose (the same without the joint velocities, 11 numbers per object: only what one image could show; with
+    --frame-stack 2 the net sees the motion as two poses)."""
     map_grid: int = 8
     """--slots oracle-map: each mask is average-pooled to map_grid x map_grid cells."""
     env_steps: int = 30_000
@@ -219,14 +221,15 @@ def validate(cfg: Config) -> Config:
         raise ValueError("--eval-only evaluates an existing checkpoint: add --resume and its --run-dir")
     if not cfg.run_dir:
         cfg.run_dir = os.path.join("runs", f"{cfg.env}_{cfg.agent}_s{cfg.seed}")
-    if cfg.slots not in ("learned", "oracle", "oracle-map", "state"):
-        raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned, oracle, oracle-map or state")
+    if cfg.slots not in ("learned", "oracle", "oracle-map", "state", "state-pose"):
+        raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned, oracle, oracle-map, state or state-pose")
     if cfg.slots == "oracle-map" and not 1 <= cfg.map_grid <= 64:
         raise ValueError(f"--map-grid {cfg.map_grid} must be in 1..64 (cells per side of each pooled mask)")
     if cfg.slots != "learned" and cfg.agent != "objectzero":
         raise ValueError(f"--slots {cfg.slots} needs --agent objectzero (EZ-V2 reads pixels)")
-    if cfg.slots == "state" and cfg.env != "ObjectReaching":
-        raise ValueError(f"--slots state is implemented for ObjectReaching only, not {cfg.env}; use --slots oracle")
+    if cfg.slots in ("state", "state-pose") and cfg.env != "ObjectReaching":
+        raise ValueError(
+            f"--slots {cfg.slots} is implemented for ObjectReaching only, not {cfg.env}; use --slots oracle")
     if cfg.agent == "objectzero" and not cfg.slots_checkpoint:
         cfg.slots_checkpoint = SHIPPED_SLOTS.get(cfg.env, os.path.join("data", "slots", f"{cfg.env}_slate.pt"))
     return cfg

@@ -185,6 +185,9 @@ def test_reward_dataset_lines_up_its_inputs_and_the_fit_learns_a_learnable_label
     torch.testing.assert_close(d["state without velocities, 2 frames"][..., 11:], d["state"][..., :11])
     assert not torch.equal(d["state without velocities, 2 frames"][:, 0, :11], d["state"][:, 0, :11])  # it moved
     assert d["slate"].shape == (6, 6, 64) and torch.isfinite(d["slate"]).all()
+    torch.testing.assert_close(d["slate, 2 frames"][..., 64:], d["slate"])      # the previous frame's slots first
+    assert not torch.equal(d["slate, 2 frames"][..., :64], d["slate"])
+    assert d["slate_checkpoint"] == probe_reaching.SHIPPED_SLATE
     torch.randn(3)                                                        # another global torch RNG state
     again = probe_reaching.reward_dataset(2)                              # the same seed: the same inputs
     torch.testing.assert_close(again["slate"], d["slate"][:2])
@@ -194,3 +197,17 @@ def test_reward_dataset_lines_up_its_inputs_and_the_fit_learns_a_learnable_label
     d["label"] = (d["action"][:, 0] > 0).float()
     r = probe_reaching.fit_reward_head(d, "state", steps=300)
     assert r["heldout_auc"] > 0.9 and r["train_positives"] > 0
+
+
+def test_reward_info_cache_is_reused_and_refused_for_another_slate(tmp_path):
+    """Part 5's --cache: a second run reads the file; one asking for another SLATE is told to delete it."""
+    cache = str(tmp_path / "info.pt")
+    args = ["--reward-info", "2", "--steps", "5", "--inputs", "state", "slate, 2 frames", "--cache", cache]
+    first = run("probe_reaching.py", *args)
+    assert first.returncode == 0, first.stderr[-2000:]
+    assert "slate, 2 frames" in first.stdout and os.path.exists(cache)
+    assert torch.load(cache, weights_only=True)["slate_checkpoint"] == probe_reaching.SHIPPED_SLATE
+    again = run("probe_reaching.py", *args)
+    assert again.returncode == 0 and "held-out AUC" in again.stdout
+    other = run("probe_reaching.py", *args, "--slate", "data/slots/Shapes2D_slate.pt")
+    assert other.returncode != 0 and "holds another dataset" in other.stderr

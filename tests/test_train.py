@@ -238,6 +238,25 @@ def test_state_slots_are_the_env_s_object_states(tmp_path):
     assert train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))["net_config"]["slot_dim"] == 14
 
 
+def test_state_pose_slots_drop_the_joint_velocities(tmp_path):
+    """--slots state-pose: the state slots without their last 3 numbers (joint velocities); 2 frames show 2 poses."""
+    with pytest.raises(ValueError, match="--slots state-pose is implemented for ObjectReaching only"):
+        train.parse_config(["--env", "Shapes2D", "--slots", "state-pose", "--run-dir", str(tmp_path)])
+    cfg = train.parse_config(["--slots", "state-pose", "--frame-stack", "2", "--run-dir", str(tmp_path)])
+    play = selfplay.SelfPlay(cfg, torch.device("cpu"), seed_offset=0)
+    x0 = play.observer(play.obs, play.aux)
+    assert x0.shape == (cfg.num_envs, 5, 22) and play.observer.slot_dim == 22
+    torch.testing.assert_close(x0[..., 11:], torch.as_tensor(play.aux[..., :11]))
+    moved = play.aux.copy()
+    moved[:, 0, 11:] += 1.0                                # velocities alone change: the slots do not
+    moved[:, 0, 8] += 0.5                                  # a joint angle changes: the newest frame shows it
+    x1 = play.observer(play.obs, moved)
+    torch.testing.assert_close(x1[..., :11], x0[..., 11:])  # the older frame is the last observation
+    assert (x1[:, 0, 11 + 8] - x0[:, 0, 11 + 8] == 0.5).all() and torch.equal(x1[:, 0, 11:19], x0[:, 0, 11:19])
+    run_train(["--slots", "state-pose", "--env-steps", "40"] + TINY, tmp_path / "run")
+    assert train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))["net_config"]["slot_dim"] == 11
+
+
 def test_frame_stack_concatenates_each_env_s_last_observations():
     """Oldest first; an env whose episode starts again repeats its first observation; the nets read the result."""
     cfg = train.validate(train.Config(env="Shapes2D", agent="ez-v2", frame_stack=3, device="cpu"))
