@@ -46,6 +46,8 @@ class PretrainArgs:
     """SLATE dVAE vocabulary (paper 4096)"""
     encoder: str = "tokens"
     """SLATE Slot Attention input: 'tokens' or 'cnn' (see SlateConfig.encoder)"""
+    slot_init: str = "sampled"
+    """fresh slots: 'sampled' (paper) or 'learned' (BO-QSA: K learned starting slots; see slots.SlotAttention)"""
     backbone: str = "patch_ae"
     """DINOSAUR backbone: 'patch_ae', 'pixels' or 'timm:<name>' (see DinosaurConfig.backbone)"""
     backbone_weights: str = ""
@@ -111,9 +113,10 @@ def build_model(args: PretrainArgs, image_size: int) -> nn.Module:
     k = args.num_slots or DEFAULT_SLOTS.get(args.env, 6)
     if args.model == "slate":
         return SLATE(SlateConfig(image_size=image_size, vocab_size=args.vocab_size, num_slots=k, slot_dim=args.slot_dim,
-                                 encoder=args.encoder))
+                                 encoder=args.encoder, slot_init=args.slot_init))
     return DINOSAUR(DinosaurConfig(image_size=image_size, num_slots=k, slot_dim=args.slot_dim, backbone=args.backbone,
-                                   backbone_weights=args.backbone_weights, patch_size=args.patch_size))
+                                   backbone_weights=args.backbone_weights, patch_size=args.patch_size,
+                                   slot_init=args.slot_init))
 
 
 def cosine(step: int, total: int, start: float, end: float) -> float:

@@ -45,20 +45,32 @@ def to_image(obs) -> torch.Tensor:
 # Slot Attention
 # ----------------------------------------------------------------------------------------------------------------
 class SlotAttention(nn.Module):
-    def __init__(self, input_dim: int, num_slots: int, slot_dim: int, mlp_dim: int, iters: int = 3, eps: float = 1e-8):
+    """init 'sampled' (the paper's): fresh slots are mu + sigma * noise, one distribution for all K. 'learned'
+    (BO-QSA, Jia et al. 2023): K learned starting slots, so slot k can specialise (e.g. the background or the robot),
+    and only the last iteration's gradient reaches them (straight-through), which steadies their training."""
+
+    def __init__(self, input_dim: int, num_slots: int, slot_dim: int, mlp_dim: int, iters: int = 3, eps: float = 1e-8,
+                 init: str = "sampled"):
         super().__init__()
-        self.num_slots, self.slot_dim, self.iters, self.eps = num_slots, slot_dim, iters, eps
+        if init not in ("sampled", "learned"):
+            raise ValueError(f"slot init {init!r} is not known; choose 'sampled' or 'learned'")
+        self.num_slots, self.slot_dim, self.iters, self.eps, self.init = num_slots, slot_dim, iters, eps, init
         self.norm_inputs, self.norm_slots, self.norm_mlp = nn.LayerNorm(input_dim), nn.LayerNorm(slot_dim), nn.LayerNorm(slot_dim)
         self.to_q = nn.Linear(slot_dim, slot_dim, bias=False)
         self.to_k = nn.Linear(input_dim, slot_dim, bias=False)
         self.to_v = nn.Linear(input_dim, slot_dim, bias=False)
         self.gru = nn.GRUCell(slot_dim, slot_dim)
         self.mlp = nn.Sequential(nn.Linear(slot_dim, mlp_dim), nn.ReLU(), nn.Linear(mlp_dim, slot_dim))
-        self.mu = nn.Parameter(nn.init.xavier_uniform_(torch.empty(1, 1, slot_dim)))
-        self.log_sigma = nn.Parameter(nn.init.xavier_uniform_(torch.empty(1, 1, slot_dim)))
+        if init == "learned":
+            self.queries = nn.Parameter(nn.init.xavier_uniform_(torch.empty(1, num_slots, slot_dim)))
+        else:
+            self.mu = nn.Parameter(nn.init.xavier_uniform_(torch.empty(1, 1, slot_dim)))
+            self.log_sigma = nn.Parameter(nn.init.xavier_uniform_(torch.empty(1, 1, slot_dim)))
 
     def init_slots(self, batch_size: int) -> torch.Tensor:
-        """Fresh slots mu + sigma * N(0, 1): [B, K, D]."""
+        """Fresh slots [B, K, D]: mu + sigma * N(0, 1), or the K learned ones."""
+        if self.init == "learned":
+            return self.queries.expand(batch_size, -1, -1)
         noise = torch.randn(batch_size, self.num_slots, self.slot_dim, device=self.mu.device)
         return self.mu + self.log_sigma.exp() * noise
 
@@ -71,16 +83,19 @@ class SlotAttention(nn.Module):
         return attn, updates
 
     def forward(self, inputs: torch.Tensor, slots: torch.Tensor | None = None, iters: int | None = None):
-        """inputs [B, N, C]; slots [B, K, D] to start from (None = fresh sample). Returns slots, attn [B, K, N]."""
+        """inputs [B, N, C]; slots [B, K, D] to start from (None = init_slots). Returns slots, attn [B, K, N]."""
         B = inputs.shape[0]
-        slots = self.init_slots(B) if slots is None else slots
+        straight_through = slots is None and self.init == "learned"  # BO-QSA
+        slots = start = self.init_slots(B) if slots is None else slots
         if slots.shape != (B, self.num_slots, self.slot_dim):
             raise ValueError(f"initial slots must be [B={B}, K={self.num_slots}, D={self.slot_dim}], got {tuple(slots.shape)}")
         inputs = self.norm_inputs(inputs)
         k, v = self.to_k(inputs), self.to_v(inputs)                             # [B, N, D]
         iters = self.iters if iters is None else iters
         attn = self.attend(slots, k, v)[0] if iters == 0 else None
-        for _ in range(iters):
+        for i in range(iters):
+            if straight_through and i == iters - 1:  # forward: these slots; backward: into the learned ones
+                slots = slots.detach() + start - start.detach()
             attn, updates = self.attend(slots, k, v)
             slots = self.gru(updates.reshape(-1, self.slot_dim), slots.reshape(-1, self.slot_dim)).reshape(slots.shape)
             slots = slots + self.mlp(self.norm_mlp(slots))
@@ -124,6 +139,8 @@ class SlateConfig:
     encoder: str = "tokens"
     """Slot Attention input: 'tokens' = dVAE token embeddings (official SLATE, 16x16 masks) or 'cnn' = a small CNN
     at stride 2 (32x32 masks; STEVE/OCRL use a full-resolution CNN). 16x16 masks cap FG-ARI on small objects"""
+    slot_init: str = "sampled"
+    """fresh slots: 'sampled' (paper) or 'learned' (BO-QSA; see SlotAttention)"""
 
 
 def conv_block(cin: int, cout: int, k: int, stride: int = 1, pad: int = 0) -> nn.Module:
@@ -184,7 +201,8 @@ class SLATE(nn.Module):
             raise ValueError(f"SlateConfig.encoder must be 'tokens' or 'cnn', got {cfg.encoder!r}")
         self.input_mlp = nn.Sequential(nn.LayerNorm(cfg.d_model), nn.Linear(cfg.d_model, cfg.d_model), nn.ReLU(),
                                        nn.Linear(cfg.d_model, cfg.d_model))
-        self.slot_attention = SlotAttention(cfg.d_model, cfg.num_slots, cfg.slot_dim, cfg.mlp_dim, cfg.iters)
+        self.slot_attention = SlotAttention(cfg.d_model, cfg.num_slots, cfg.slot_dim, cfg.mlp_dim, cfg.iters,
+                                            init=cfg.slot_init)
         self.slot_proj = nn.Linear(cfg.slot_dim, cfg.d_model, bias=False)
         self.decoder = nn.ModuleList([DecoderBlock(cfg.d_model, cfg.num_heads, cfg.dropout) for _ in range(cfg.num_layers)])
         self.head = nn.Sequential(nn.LayerNorm(cfg.d_model), nn.Linear(cfg.d_model, cfg.vocab_size, bias=False))
@@ -238,6 +256,8 @@ class DinosaurConfig:
     """Slot Attention MLP hidden size (paper 512)"""
     iters: int = 3
     """Slot Attention iterations"""
+    slot_init: str = "sampled"
+    """fresh slots: 'sampled' (paper) or 'learned' (BO-QSA; see SlotAttention)"""
     decoder_dim: int = 128
     """decoder MLP hidden size (paper 1024; it runs K x N times per image, the CPU cost)"""
     decoder_layers: int = 3
@@ -328,7 +348,8 @@ class DINOSAUR(nn.Module):
             y, x = torch.meshgrid(side, side, indexing="ij")
             self.register_buffer("grid", torch.stack([y, x, 1 - y, 1 - x], -1).reshape(1, n, 4), persistent=False)
             self.input_pos, self.output_pos = nn.Linear(4, d), nn.Linear(4, d)
-        self.slot_attention = SlotAttention(cfg.slot_dim, cfg.num_slots, cfg.slot_dim, cfg.mlp_dim, cfg.iters)
+        self.slot_attention = SlotAttention(cfg.slot_dim, cfg.num_slots, cfg.slot_dim, cfg.mlp_dim, cfg.iters,
+                                            init=cfg.slot_init)
         layers, d = [], cfg.slot_dim
         for _ in range(cfg.decoder_layers - 1):
             layers += [nn.Linear(d, cfg.decoder_dim), nn.ReLU()]

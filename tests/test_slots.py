@@ -96,6 +96,28 @@ def test_slot_attention_permutation_properties():
     torch.testing.assert_close(attn.sum(1), torch.ones(3, 12), atol=1e-5, rtol=1e-4)  # softmax over slots (+eps)
 
 
+def test_learned_slot_init_is_deterministic_and_trains_its_slots_through_the_last_iteration_only():
+    """BO-QSA: K learned starting slots (no noise); the gradient of the output w.r.t. them is the gradient w.r.t. the
+    slots that enter the last iteration, as if that iteration alone had started from them."""
+    torch.manual_seed(0)
+    sa = SlotAttention(input_dim=8, num_slots=4, slot_dim=16, mlp_dim=32, init="learned")
+    inputs = torch.randn(3, 10, 8)
+    out = sa(inputs)[0]
+    torch.testing.assert_close(sa(inputs)[0], out)                    # no sampling
+    assert not torch.allclose(out[:, 0], out[:, 1])                   # the slots start apart
+    with torch.no_grad():
+        before_last = sa(inputs, sa.init_slots(3), iters=2)[0]
+    before_last.requires_grad_(True)
+    last = sa(inputs, before_last, iters=1)[0]
+    torch.testing.assert_close(last, out)                             # the same forward pass
+    w = torch.randn_like(out)
+    (out * w).sum().backward()
+    (last * w).sum().backward()
+    torch.testing.assert_close(sa.queries.grad[0], before_last.grad.sum(0))
+    with pytest.raises(ValueError, match="slot init 'fixed' is not known"):
+        SlotAttention(8, 4, 16, 32, init="fixed")
+
+
 def test_slot_attention_starts_from_given_slots():
     torch.manual_seed(0)
     sa = SlotAttention(input_dim=8, num_slots=3, slot_dim=16, mlp_dim=32)
@@ -196,6 +218,10 @@ def test_checkpoint_roundtrip_and_errors(tmp_path, data):
     (tmp_path / "corrupt.pt").write_bytes(open(path, "rb").read()[:100])
     with pytest.raises(ValueError, match="could not read"):
         load_checkpoint(str(tmp_path / "corrupt.pt"))
+    learned = SLATE(dataclasses.replace(TINY_SLATE, slot_init="learned")).eval()   # BO-QSA's starting slots
+    save_checkpoint(str(tmp_path / "learned.pt"), learned, {})
+    ex = SlotsExtractor.from_checkpoint(str(tmp_path / "learned.pt"), device="cpu")
+    torch.testing.assert_close(ex.step(data["frames"][:2]), learned.encode(x)[0])  # no noise: the same slots
     torch.save({"state_dict": model.state_dict()}, tmp_path / "foreign.pt")
     with pytest.raises(ValueError, match="not a minizero slots checkpoint"):
         SlotsExtractor.from_checkpoint(str(tmp_path / "foreign.pt"))
@@ -216,8 +242,10 @@ def test_pretrain_and_evaluate_entry_points(tmp_path):
     assert 0 <= metrics["consistency_preinit"] <= 1
     assert (tmp_path / "ckpt_attention.png").stat().st_size > 1000
     pretrain(PretrainArgs(env="Synthetic", model="dinosaur", num_slots=4, slot_dim=16, steps=2, ae_steps=2,
-                          batch_size=4, eval_every=2, frames_path=str(frames), out=str(tmp_path / "d.pt"), device="cpu"))
-    assert load_checkpoint(str(tmp_path / "d.pt"), expect="dinosaur")[1]["steps"] == 2
+                          batch_size=4, eval_every=2, frames_path=str(frames), out=str(tmp_path / "d.pt"), device="cpu",
+                          slot_init="learned"))
+    dino, meta = load_checkpoint(str(tmp_path / "d.pt"), expect="dinosaur")
+    assert meta["steps"] == 2 and dino.slot_attention.init == "learned"
 
 
 def test_pretrain_resume_continues_steps(tmp_path):
