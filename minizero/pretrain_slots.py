@@ -25,8 +25,9 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from minizero.common import atomic_write_text, configure_cpu, pick_device
-from minizero.slots import (DEFAULT_SLOTS, DINOSAUR, SLATE, DinosaurConfig, SlateConfig, SlotsExtractor, fg_ari,
-                            grid_masks, load_checkpoint, mean_best_overlap, save_checkpoint, slot_consistency, to_image)
+from minizero.slots import (DEFAULT_SLOTS, DINOSAUR, SLATE, DinosaurConfig, SlateConfig, SlotsExtractor,
+                            best_overlaps, fg_ari, grid_masks, load_checkpoint, mean_best_overlap, save_checkpoint,
+                            slot_consistency, to_image)
 
 
 @dataclass
@@ -125,20 +126,26 @@ def cosine(step: int, total: int, start: float, end: float) -> float:
 
 @torch.no_grad()
 def discovery_metrics(model: nn.Module, frames: np.ndarray, masks: np.ndarray, batch: int = 64) -> dict:
-    """FG-ARI and mBO of the slot masks against ground-truth masks on the given frames."""
+    """FG-ARI and mBO of the slot masks against ground-truth masks on the given frames, and per object id the mean
+    best IoU over the frames it is in ("best_iou_by_id"; id 1 is the robot, e.g. ObjectReaching's finger: FG-ARI
+    ignores the background, so a robot merged into the background slot still scores as one object)."""
     was_training = model.training
     model.eval()
     device = next(model.parameters()).device
-    aris, mbos = [], []
+    aris, mbos, ious = [], [], {}
     for i in range(0, len(frames), batch):
         image = to_image(frames[i:i + batch]).to(device)
         pred = grid_masks(model.encode(image)[1], image.shape[-1]).cpu()
         true = torch.as_tensor(masks[i:i + batch])
         aris.append(fg_ari(true, pred))
         mbos.append(mean_best_overlap(true, pred) * len(true))
+        best, present = best_overlaps(true, pred)
+        for c in range(best.shape[1]):
+            ious.setdefault(c + 1, []).extend(best[present[:, c], c].tolist())
     model.train(was_training)
     ari = torch.cat(aris)
-    return {"fg_ari": float(ari[~ari.isnan()].mean()), "mbo": sum(mbos) / len(frames)}
+    return {"fg_ari": float(ari[~ari.isnan()].mean()), "mbo": sum(mbos) / len(frames),
+            "best_iou_by_id": {c: round(float(np.mean(v)), 4) for c, v in sorted(ious.items()) if v}}
 
 
 def lr_of(opt, name: str) -> float:
@@ -312,6 +319,7 @@ def evaluate(args: EvaluateArgs) -> dict:
     print("| checkpoint | held-out frames | FG-ARI | mBO | consistency (pre-init) | consistency (fresh) |")
     print(f"| {args.checkpoint} | {len(data['frames'])} | {metrics['fg_ari']:.3f} | {metrics['mbo']:.3f} | "
           f"{metrics['consistency_preinit']:.3f} | {metrics['consistency_fresh']:.3f} |")
+    print("best IoU per object id (1 = the robot):", metrics["best_iou_by_id"])
     print(f"figure: {figure}")
     metrics.update(checkpoint=args.checkpoint, env=env, heldout_frames=len(data["frames"]), heldout_seed=args.seed,
                    train_steps=meta.get("steps"), train_seconds=meta.get("seconds"), train_frames=meta.get("dataset_frames"))

@@ -479,8 +479,9 @@ def fg_ari(true: torch.Tensor, pred: torch.Tensor) -> torch.Tensor:
     return torch.where(n < 2, torch.full_like(ari, float("nan")), ari)
 
 
-def mean_best_overlap(true: torch.Tensor, pred: torch.Tensor) -> float:
-    """mBO: for every ground-truth object (id >= 1) the best IoU with any predicted hard mask, averaged."""
+def best_overlaps(true: torch.Tensor, pred: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """For every ground-truth object id c >= 1 of every image: the best IoU with any predicted hard mask, and
+    whether c is in the image. true [B, H, W] ids; pred [B, K, H, W] soft or [B, H, W] hard -> two [B, C]."""
     true = torch.as_tensor(true).long()
     pred = torch.as_tensor(pred)
     pred = pred.argmax(1) if pred.ndim == 4 else pred.long()
@@ -488,8 +489,12 @@ def mean_best_overlap(true: torch.Tensor, pred: torch.Tensor) -> float:
     p = F.one_hot(pred.flatten(1), int(pred.max()) + 1).bool()                # [B, P, K]
     inter = torch.einsum("bpc,bpk->bck", t.float(), p.float())
     union = t.sum(1).unsqueeze(2) + p.sum(1).unsqueeze(1) - inter
-    best = (inter / union.clamp(min=1)).amax(2)                              # [B, C]
-    present = t.any(1)
+    return (inter / union.clamp(min=1)).amax(2), t.any(1)
+
+
+def mean_best_overlap(true: torch.Tensor, pred: torch.Tensor) -> float:
+    """mBO: for every ground-truth object (id >= 1) the best IoU with any predicted hard mask, averaged."""
+    best, present = best_overlaps(true, pred)
     return float(best[present].mean()) if present.any() else float("nan")
 
 

@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from minizero.pretrain_slots import EvaluateArgs, PretrainArgs, evaluate, pretrain, warm_start
-from minizero.slots import (DINOSAUR, SLATE, DinosaurConfig, SlateConfig, SlotAttention, SlotsExtractor, fg_ari,
-                            load_checkpoint, mean_best_overlap, save_checkpoint, slot_consistency, to_image)
+from minizero.slots import (DINOSAUR, SLATE, DinosaurConfig, SlateConfig, SlotAttention, SlotsExtractor, best_overlaps,
+                            fg_ari, load_checkpoint, mean_best_overlap, save_checkpoint, slot_consistency, to_image)
 
 torch.set_num_threads(2)
 TINY_SLATE = SlateConfig(image_size=32, vocab_size=16, num_slots=4, slot_dim=16, mlp_dim=32, d_model=16,
@@ -168,6 +168,18 @@ def test_fg_ari_properties(data):
     assert torch.isnan(fg_ari(torch.zeros(1, 4, 4), torch.zeros(1, 4, 4)))[0]  # no foreground: undefined
     assert mean_best_overlap(true, relabel) == pytest.approx(1.0)
     assert mean_best_overlap(true, (true > 0).long()) < 0.9
+
+def test_robot_merged_into_the_background_keeps_fg_ari_but_not_its_best_iou():
+    """The failure FG-ARI cannot see (it ignores background pixels): object 1 shares the background's slot."""
+    true = torch.zeros(2, 8, 8, dtype=torch.long)
+    true[:, :4, :4], true[:, 5:, 5:], true[1, 5:, :2] = 1, 2, 3              # object 3 only in image 1
+    merged = true.clone()
+    merged[true == 1] = 0                                                    # the robot in the background slot
+    torch.testing.assert_close(fg_ari(true, merged), torch.ones(2, dtype=torch.float64))
+    best, present = best_overlaps(true, merged)
+    assert present.tolist() == [[True, True, False], [True, True, True]]
+    assert (best[:, 1:][present[:, 1:]] == 1).all()                          # the other objects are exact
+    torch.testing.assert_close(best[:, 0], torch.tensor([16 / 55, 16 / 49]))  # its best: the background slot
 
 
 def test_slot_consistency():
