@@ -85,7 +85,7 @@ class SlotAttention(nn.Module):
     def forward(self, inputs: torch.Tensor, slots: torch.Tensor | None = None, iters: int | None = None):
         """inputs [B, N, C]; slots [B, K, D] to start from (None = init_slots). Returns slots, attn [B, K, N]."""
         B = inputs.shape[0]
-        straight_through = slots is None and self.init == "learned"  # BO-QSA
+        straight_through = slots is None and self.init == "learned" and torch.is_grad_enabled()  # BO-QSA training
         slots = start = self.init_slots(B) if slots is None else slots
         if slots.shape != (B, self.num_slots, self.slot_dim):
             raise ValueError(f"initial slots must be [B={B}, K={self.num_slots}, D={self.slot_dim}], got {tuple(slots.shape)}")

@@ -233,7 +233,11 @@ def test_checkpoint_roundtrip_and_errors(tmp_path, data):
     learned = SLATE(dataclasses.replace(TINY_SLATE, slot_init="learned")).eval()   # BO-QSA's starting slots
     save_checkpoint(str(tmp_path / "learned.pt"), learned, {})
     ex = SlotsExtractor.from_checkpoint(str(tmp_path / "learned.pt"), device="cpu")
-    torch.testing.assert_close(ex.step(data["frames"][:2]), learned.encode(x)[0])  # no noise: the same slots
+    with torch.no_grad():
+        first = learned.encode(x)[0]
+    assert torch.equal(ex.step(data["frames"][:2]), first)                 # no noise: the same slots
+    ex.reset([1])                                                          # env 1 starts again from the learned slots
+    assert torch.equal(ex.step(data["frames"][:2])[1], first[1])
     torch.save({"state_dict": model.state_dict()}, tmp_path / "foreign.pt")
     with pytest.raises(ValueError, match="not a minizero slots checkpoint"):
         SlotsExtractor.from_checkpoint(str(tmp_path / "foreign.pt"))
