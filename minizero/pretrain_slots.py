@@ -26,8 +26,8 @@ import torch.nn.functional as F
 
 from minizero.common import atomic_write_text, configure_cpu, pick_device
 from minizero.slots import (DEFAULT_SLOTS, DINOSAUR, SLATE, DinosaurConfig, SlateConfig, SlotsExtractor,
-                            best_overlaps, fg_ari, grid_masks, load_checkpoint, mean_best_overlap, save_checkpoint,
-                            slot_consistency, to_image)
+                            best_overlaps, fg_ari, grid_masks, load_checkpoint, save_checkpoint, slot_consistency,
+                            to_image)
 
 
 @dataclass
@@ -138,8 +138,8 @@ def discovery_metrics(model: nn.Module, frames: np.ndarray, masks: np.ndarray, b
         pred = grid_masks(model.encode(image)[1], image.shape[-1]).cpu()
         true = torch.as_tensor(masks[i:i + batch])
         aris.append(fg_ari(true, pred))
-        mbos.append(mean_best_overlap(true, pred) * len(true))
-        best, present = best_overlaps(true, pred)
+        best, present = best_overlaps(true, pred)                          # mBO of this batch, and per object id
+        mbos.append(float(best[present].mean()) * len(true) if present.any() else float("nan"))
         for c in range(best.shape[1]):
             ious.setdefault(c + 1, []).extend(best[present[:, c], c].tolist())
     model.train(was_training)

@@ -169,6 +169,7 @@ def test_fg_ari_properties(data):
     assert mean_best_overlap(true, relabel) == pytest.approx(1.0)
     assert mean_best_overlap(true, (true > 0).long()) < 0.9
 
+
 def test_robot_merged_into_the_background_keeps_fg_ari_but_not_its_best_iou():
     """The failure FG-ARI cannot see (it ignores background pixels): object 1 shares the background's slot."""
     true = torch.zeros(2, 8, 8, dtype=torch.long)

@@ -248,11 +248,14 @@ def test_state_pose_slots_drop_the_joint_velocities(tmp_path):
     assert x0.shape == (cfg.num_envs, 5, 22) and play.observer.slot_dim == 22
     torch.testing.assert_close(x0[..., 11:], torch.as_tensor(play.aux[..., :11]))
     moved = play.aux.copy()
-    moved[:, 0, 11:] += 1.0                                # velocities alone change: the slots do not
-    moved[:, 0, 8] += 0.5                                  # a joint angle changes: the newest frame shows it
+    moved[:, 0, 11:] += 1.0                                # the velocities alone change: the slots do not see it
     x1 = play.observer(play.obs, moved)
-    torch.testing.assert_close(x1[..., :11], x0[..., 11:])  # the older frame is the last observation
-    assert (x1[:, 0, 11 + 8] - x0[:, 0, 11 + 8] == 0.5).all() and torch.equal(x1[:, 0, 11:19], x0[:, 0, 11:19])
+    assert torch.equal(x1[..., :11], x0[..., 11:]) and torch.equal(x1[..., 11:], x0[..., 11:])
+    moved[:, 0, 8] += 0.5                                  # a joint angle changes: the newest frame shows it
+    x2 = play.observer(play.obs, moved)
+    assert torch.equal(x2[..., :11], x1[..., 11:])         # the older frame is the last observation
+    torch.testing.assert_close(x2[:, 0, 11 + 8], x1[:, 0, 11 + 8] + 0.5)
+    assert torch.equal(x2[:, 0, 11:19], x1[:, 0, 11:19])
     run_train(["--slots", "state-pose", "--env-steps", "40"] + TINY, tmp_path / "run")
     assert train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))["net_config"]["slot_dim"] == 11
 
