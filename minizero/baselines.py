@@ -34,7 +34,7 @@ import itertools
 import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import gymnasium as gym
 import numpy as np
@@ -330,13 +330,21 @@ def train(cfg: Config) -> dict:
 
 
 def grid_commands(cfg: Config) -> list[str]:
-    """One command line per point of GRID, each with its own run dir (runs/grid/<env>/<values>/seed<k>)."""
+    """One command line per point of GRID, each with its own run dir (runs/grid/<env>/<values>/seed<k>).
+    Every other flag that differs from its default (e.g. --slots oracle, --threads 1) is carried into each line."""
+    default, fixed = Config(), []
+    for f in fields(Config):
+        value = getattr(cfg, f.name)
+        if f.name in GRID or f.name in ("env", "seed", "env_steps", "run_dir", "grid") or value == getattr(default, f.name):
+            continue
+        flag = f.name.replace("_", "-")
+        fixed.append((f"--{flag}" if value else f"--no-{flag}") if isinstance(value, bool) else f"--{flag} {value}")
     lines = []
     for values in itertools.product(*GRID.values()):
         flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in zip(GRID, values))
         name = "_".join(f"{k}{v}" for k, v in zip(GRID, values))
-        lines.append(f"python minizero/baselines.py --env {cfg.env} --seed {cfg.seed} --env-steps {cfg.env_steps} "
-                     f"{flags} --run-dir runs/grid/{cfg.env}/{name}/seed{cfg.seed}")
+        lines.append(" ".join([f"python minizero/baselines.py --env {cfg.env} --seed {cfg.seed} --env-steps "
+                               f"{cfg.env_steps}", *fixed, flags, f"--run-dir runs/grid/{cfg.env}/{name}/seed{cfg.seed}"]))
     return lines
 
 

@@ -76,6 +76,11 @@ def test_grid_lines_parse_into_configs():
     cfgs = [tyro.cli(baselines.Config, args=line.split()[2:]) for line in lines]
     assert {c.lr for c in cfgs} == set(baselines.GRID["lr"]) and all(c.seed == 2 and c.env == "Shapes2D" for c in cfgs)
     assert len({c.run_dir for c in cfgs}) == len(cfgs)
+    # every other non-default flag travels into each line, booleans included
+    cfg = baselines.Config(env="Shapes2D", slots="oracle", threads=1, eval_deterministic=False, lr=0.5)
+    cfgs = [tyro.cli(baselines.Config, args=line.split()[2:]) for line in baselines.grid_commands(cfg)]
+    assert all(c.slots == "oracle" and c.threads == 1 and not c.eval_deterministic for c in cfgs)
+    assert {c.lr for c in cfgs} == set(baselines.GRID["lr"])  # the grid's own values win over the caller's
 
 
 def test_bad_input_is_refused(tmp_path):
