@@ -30,8 +30,11 @@ paper-like grid around OCRL's defaults, 3 x 2 x 2 x 2 x 2 = 48 runs per task and
 """
 from __future__ import annotations
 
+import csv
+import glob
 import itertools
 import os
+import re
 import sys
 import time
 from dataclasses import dataclass, fields
@@ -119,6 +122,8 @@ class Config:
     """torch CPU threads; 0 = torch's default. 1 is faster when other jobs share the cores."""
     grid: bool = False
     """Print the command lines of the hyper-parameter grid (GRID) for this env and seed, then exit."""
+    grid_table: str = ""
+    """Print a markdown table of the grid runs found under this folder (e.g. runs/grid/Shapes2D), then exit."""
 
 
 # Our paper-like grid around OCRL's defaults (the paper does not list its values).
@@ -335,7 +340,8 @@ def grid_commands(cfg: Config) -> list[str]:
     default, fixed = Config(), []
     for f in fields(Config):
         value = getattr(cfg, f.name)
-        if f.name in GRID or f.name in ("env", "seed", "env_steps", "run_dir", "grid") or value == getattr(default, f.name):
+        skip = ("env", "seed", "env_steps", "run_dir", "grid", "grid_table")
+        if f.name in GRID or f.name in skip or value == getattr(default, f.name):
             continue
         flag = f.name.replace("_", "-")
         fixed.append((f"--{flag}" if value else f"--no-{flag}") if isinstance(value, bool) else f"--{flag} {value}")
@@ -343,9 +349,40 @@ def grid_commands(cfg: Config) -> list[str]:
     for values in itertools.product(*GRID.values()):
         flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in zip(GRID, values))
         name = "_".join(f"{k}{v}" for k, v in zip(GRID, values))
-        lines.append(" ".join([f"python minizero/baselines.py --env {cfg.env} --seed {cfg.seed} --env-steps "
-                               f"{cfg.env_steps}", *fixed, flags, f"--run-dir runs/grid/{cfg.env}/{name}/seed{cfg.seed}"]))
+        lines.append(" ".join([f"python minizero/baselines.py --env {cfg.env} --seed {cfg.seed}",
+                               f"--env-steps {cfg.env_steps}", *fixed, flags,
+                               f"--run-dir runs/grid/{cfg.env}/{name}/seed{cfg.seed}"]))
     return lines
+
+
+def grid_table(root: str, tail: int = 3) -> str:
+    """Markdown table of the grid runs under root/<point>/seed<k>/progress.csv (or root/<point>/seed<k>.csv), one
+    row per point, best first by the return over its last `tail` evaluations (one 30-episode evaluation is noisy);
+    the last evaluation's return and success beside it; each a mean over the seeds found."""
+    pattern = re.compile("_".join(f"{k}(?P<{k}>[^_]+)" for k in GRID) + "$")
+    points = {}
+    for path in glob.glob(os.path.join(root, "*", "seed*", "progress.csv")) + \
+            glob.glob(os.path.join(root, "*", "seed*.csv")):
+        point = os.path.relpath(path, root).split(os.sep)[0]
+        if pattern.match(point):
+            with open(path) as f:
+                points.setdefault(point, []).append(sorted(csv.DictReader(f), key=lambda row: int(row["env_steps"])))
+    if not points:
+        raise ValueError(f"no grid runs under {root!r}: expected <point>/seed<k>/progress.csv with point names like "
+                         f"the run dirs of --grid ({grid_commands(Config())[0].split('/')[-2]})")
+
+    def mean(point, key, last):
+        return np.mean([np.mean([float(row[key]) for row in rows[-last:]]) for rows in points[point]])
+
+    lines = ["| " + " | ".join(GRID) + f" | seeds | env steps | return (last {tail} evals) | return (last eval) "
+             "| success (last eval) |", "|" + "---|" * (len(GRID) + 5)]
+    for point in sorted(points, key=lambda p: -mean(p, "mean_return", tail)):
+        values = pattern.match(point).groupdict().values()
+        steps = min(int(rows[-1]["env_steps"]) for rows in points[point])
+        lines.append(f"| {' | '.join(values)} | {len(points[point])} | {steps} "
+                     f"| {mean(point, 'mean_return', tail):+.2f} | {mean(point, 'mean_return', 1):+.2f} "
+                     f"| {mean(point, 'success_rate', 1):.2f} |")
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None):
@@ -354,6 +391,12 @@ def main(argv: list[str] | None = None):
     cfg = tyro.cli(Config, args=sys.argv[1:] if argv is None else argv)
     if cfg.grid:
         print("\n".join(grid_commands(cfg)))
+        return
+    if cfg.grid_table:
+        try:
+            print(grid_table(cfg.grid_table))
+        except ValueError as e:
+            raise SystemExit(f"error: {e}")
         return
     try:
         cfg = validate(cfg)

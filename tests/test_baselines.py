@@ -83,6 +83,27 @@ def test_grid_lines_parse_into_configs():
     assert {c.lr for c in cfgs} == set(baselines.GRID["lr"])  # the grid's own values win over the caller's
 
 
+def test_grid_table_ranks_points_by_their_last_evaluations(tmp_path):
+    def write(point, seed, returns):
+        os.makedirs(tmp_path / point / f"seed{seed}")
+        rows = "".join(f"{1000 * (i + 1)},0.0,{r}\n" for i, r in enumerate(returns))
+        (tmp_path / point / f"seed{seed}" / "progress.csv").write_text("env_steps,success_rate,mean_return\n" + rows)
+    good, bad = "lr0.001_n_steps128_batch_size32_ent_coef0.0_clip_range0.2", \
+        "lr0.0001_n_steps512_batch_size128_ent_coef0.01_clip_range0.1"
+    write(good, 0, [-5.0, 1.0, 2.0, 3.0])  # last 3 evals: mean 2
+    write(good, 1, [9.0, 0.0, 0.0, 0.0])  # the early 9 is outside the last 3
+    write(bad, 0, [4.0, -1.0, -1.0, 2.0])  # best last eval, worse last 3
+    os.makedirs(tmp_path / "not_a_grid_point" / "seed0")
+    (tmp_path / "not_a_grid_point" / "seed0" / "progress.csv").write_text("env_steps,success_rate,mean_return\n1,0,99\n")
+    table = baselines.grid_table(str(tmp_path)).splitlines()
+    assert len(table) == 4 and "99" not in "".join(table)
+    assert table[2].split(" | ")[:7] == ["| 0.001", "128", "32", "0.0", "0.2", "2", "4000"]
+    assert table[2].split(" | ")[7:9] == ["+1.00", "+1.50"]  # mean over seeds of (2, 0) and of (3, 0)
+    assert table[3].startswith("| 0.0001 | 512 | 128 | 0.01 | 0.1 | 1 | 4000 | +0.00 | +2.00 |")
+    with pytest.raises(ValueError, match="no grid runs"):
+        baselines.grid_table(str(tmp_path / "empty"))
+
+
 def test_bad_input_is_refused(tmp_path):
     proc = run_baseline(["--env", "Shapes2D", "--slots-checkpoint", str(tmp_path / "none.pt"), "--run-dir", str(tmp_path)])
     assert proc.returncode != 0 and "slots.py pretrain" in proc.stderr
