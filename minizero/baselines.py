@@ -21,7 +21,8 @@ Run (from the repo root):
     python minizero/baselines.py --env ObjectReaching --env-steps 500000 --seed 0 \
         --run-dir data/results/ObjectReaching/ocrl/seed0
     python minizero/baselines.py --env Shapes2D --env-steps 100000 --lr 1e-4 --ent-coef 0.01
-    python minizero/baselines.py --grid          # print the grid-search command lines and exit
+    python minizero/baselines.py --grid          # print the grid-search command lines (with the other flags given)
+    python minizero/baselines.py --grid-table runs/grid/Shapes2D   # rank the grid runs found there
 
 Grid (the paper grid-searches OCRL's hyper-parameters, §6, without listing the values; this is our
 paper-like grid around OCRL's defaults, 3 x 2 x 2 x 2 x 2 = 48 runs per task and seed, see GRID):
@@ -338,9 +339,9 @@ def grid_commands(cfg: Config) -> list[str]:
     """One command line per point of GRID, each with its own run dir (runs/grid/<env>/<values>/seed<k>).
     Every other flag that differs from its default (e.g. --slots oracle, --threads 1) is carried into each line."""
     default, fixed = Config(), []
+    skip = ("env", "seed", "env_steps", "run_dir", "grid", "grid_table")
     for f in fields(Config):
         value = getattr(cfg, f.name)
-        skip = ("env", "seed", "env_steps", "run_dir", "grid", "grid_table")
         if f.name in GRID or f.name in skip or value == getattr(default, f.name):
             continue
         flag = f.name.replace("_", "-")
