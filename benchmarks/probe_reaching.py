@@ -210,8 +210,9 @@ def reward_dataset(layouts: int, seed: int = 0, slate: str = SHIPPED_SLATE) -> d
     [layouts, 5 or 6, D]: "mask" (--slots oracle, D 11), "mask, 2 frames" (oldest first), "mask + GxG map" (the
     masks pooled to G x G appended; --slots oracle-map), "slate" (the slots of the SLATE checkpoint `slate`,
     pre-initialised from the previous frame; "slate, 2 frames" with the previous frame's slots first), "state"
-    (--slots state, D 14) and the state without its joint velocities (this frame, or the previous and this one). Per candidate action (24 per layout): the action [n, 3], whether it touches the
-    target ("label") and its layout index ("layout")."""
+    (--slots state, D 14) and the state without its joint velocities (this frame, or the previous and this one).
+    Per candidate action (24 per layout): the action [n, 3], whether it touches the target ("label") and its
+    layout index ("layout")."""
     from minizero import envs as E
     from minizero.slots import SlotsExtractor
     env, rng = E.make_env("ObjectReaching").unwrapped, np.random.default_rng(seed)

@@ -31,7 +31,6 @@ paper-like grid around OCRL's defaults, 3 x 2 x 2 x 2 x 2 = 48 runs per task and
 """
 from __future__ import annotations
 
-import csv
 import glob
 import itertools
 import os
@@ -360,26 +359,27 @@ def grid_table(root: str, tail: int = 3) -> str:
     """Markdown table of the grid runs under root/<point>/seed<k>/progress.csv (or root/<point>/seed<k>.csv), one
     row per point, best first by the return over its last `tail` evaluations (one 30-episode evaluation is noisy);
     the last evaluation's return and success beside it; each a mean over the seeds found."""
+    from minizero.plot import read_run  # train.py's progress.csv -> {column: array}, sorted by env_steps
+
     pattern = re.compile("_".join(f"{k}(?P<{k}>[^_]+)" for k in GRID) + "$")
     points = {}
     for path in glob.glob(os.path.join(root, "*", "seed*", "progress.csv")) + \
             glob.glob(os.path.join(root, "*", "seed*.csv")):
         point = os.path.relpath(path, root).split(os.sep)[0]
         if pattern.match(point):
-            with open(path) as f:
-                points.setdefault(point, []).append(sorted(csv.DictReader(f), key=lambda row: int(row["env_steps"])))
+            points.setdefault(point, []).append(read_run(path))
     if not points:
         raise ValueError(f"no grid runs under {root!r}: expected <point>/seed<k>/progress.csv with point names like "
                          f"the run dirs of --grid ({grid_commands(Config())[0].split('/')[-2]})")
 
     def mean(point, key, last):
-        return np.mean([np.mean([float(row[key]) for row in rows[-last:]]) for rows in points[point]])
+        return np.mean([run[key][-last:].mean() for run in points[point]])
 
     lines = ["| " + " | ".join(GRID) + f" | seeds | env steps | return (last {tail} evals) | return (last eval) "
              "| success (last eval) |", "|" + "---|" * (len(GRID) + 5)]
     for point in sorted(points, key=lambda p: -mean(p, "mean_return", tail)):
         values = pattern.match(point).groupdict().values()
-        steps = min(int(rows[-1]["env_steps"]) for rows in points[point])
+        steps = min(int(run["env_steps"][-1]) for run in points[point])
         lines.append(f"| {' | '.join(values)} | {len(points[point])} | {steps} "
                      f"| {mean(point, 'mean_return', tail):+.2f} | {mean(point, 'mean_return', 1):+.2f} "
                      f"| {mean(point, 'success_rate', 1):.2f} |")

@@ -86,7 +86,7 @@ def test_grid_lines_parse_into_configs():
 def test_grid_table_ranks_points_by_their_last_evaluations(tmp_path):
     def write(point, seed, returns):
         os.makedirs(tmp_path / point / f"seed{seed}")
-        rows = "".join(f"{1000 * (i + 1)},0.0,{r}\n" for i, r in enumerate(returns))
+        rows = "".join(f"{1000 * (i + 1)},0.0,{r}\n" for i, r in reversed(list(enumerate(returns))))  # any row order
         (tmp_path / point / f"seed{seed}" / "progress.csv").write_text("env_steps,success_rate,mean_return\n" + rows)
     good, bad = "lr0.001_n_steps128_batch_size32_ent_coef0.0_clip_range0.2", \
         "lr0.0001_n_steps512_batch_size128_ent_coef0.01_clip_range0.1"
@@ -94,7 +94,8 @@ def test_grid_table_ranks_points_by_their_last_evaluations(tmp_path):
     write(good, 1, [9.0, 0.0, 0.0, 0.0])  # the early 9 is outside the last 3
     write(bad, 0, [4.0, -1.0, -1.0, 2.0])  # best last eval, worse last 3
     os.makedirs(tmp_path / "not_a_grid_point" / "seed0")
-    (tmp_path / "not_a_grid_point" / "seed0" / "progress.csv").write_text("env_steps,success_rate,mean_return\n1,0,99\n")
+    (tmp_path / "not_a_grid_point" / "seed0" / "progress.csv").write_text(
+        "env_steps,success_rate,mean_return\n1,0,99\n")
     table = baselines.grid_table(str(tmp_path)).splitlines()
     assert len(table) == 4 and "99" not in "".join(table)
     assert table[2].split(" | ")[:7] == ["| 0.001", "128", "32", "0.0", "0.2", "2", "4000"]
