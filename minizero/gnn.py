@@ -167,6 +167,11 @@ class NetConfig:
     residual_dynamics: bool = False
     """ObjectZero: predict the change of every slot, s^ = s + node_T(...) (C-SWM's transition), instead of the
     next slots directly (paper eq. 4, OZ-fork): objects the action does not touch then stay put exactly"""
+    stacked_frames: int = 1
+    """ObjectZero: frames n stacked in each slot (oldest first, slot_dim = n x one frame's size) whose older
+    n-1 frames the dynamics shifts along instead of predicting: it predicts only the newest frame, and the
+    consistency loss reads only that frame. 1 = predict the whole slot (the paper; also what train.py's
+    --stack-dynamics all does with stacked frames)"""
     num_slots: int = 6
     """ObjectZero: slots K per state (paper: 10)"""
     slot_dim: int = 64
@@ -212,6 +217,9 @@ class NetConfig:
             raise ValueError(f"NetConfig.reward_from must be 'next' or 'transition', got {self.reward_from!r}")
         if self.reward_from == "transition" and self.arch != "objectzero":
             raise ValueError("NetConfig.reward_from='transition' is implemented for arch='objectzero' only")
+        if self.stacked_frames < 1 or self.slot_dim % self.stacked_frames:
+            raise ValueError(f"NetConfig.stacked_frames must be >= 1 and divide slot_dim {self.slot_dim}, "
+                             f"got {self.stacked_frames}")
         if self.edges not in ("full", "knn"):
             raise ValueError(f"NetConfig.edges must be 'full' or 'knn', got {self.edges!r}")
 
@@ -373,7 +381,8 @@ class ObjectZeroNet(_ZeroNet):
         super().__init__()
         self.config = c = config
         kw = dict(edges=c.edges, knn_k=c.knn_k)
-        self.dynamics_gnn = GNN(c.slot_dim, c.hidden, c.slot_dim, action_dim=c.action_size, **kw)
+        self.frame_dim = c.slot_dim // c.stacked_frames  # what the dynamics predicts per slot
+        self.dynamics_gnn = GNN(c.slot_dim, c.hidden, self.frame_dim, action_dim=c.action_size, **kw)
         kw["width"] = c.head_width
         self.reward_head = GNNHead(c.slot_dim, c.hidden, c.reward_support.num_bins, zero_init=c.zero_init_heads,
                                    action_dim=c.action_size if c.reward_from == "transition" else 0, **kw)
@@ -396,10 +405,13 @@ class ObjectZeroNet(_ZeroNet):
         return slots
 
     def dynamics(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Eq. 4: next slots [B, K, D], predicted directly (OZ-fork) or as a change (C-SWM), equivariant to slot order."""
+        """Eq. 4: next slots [B, K, D], predicted directly (OZ-fork) or as a change (C-SWM), equivariant to slot order.
+        With stacked frames the older ones are the state's newer ones, shifted along; only the newest is predicted."""
         self._check_slots(state, "ObjectZeroNet.dynamics")
-        out = self.dynamics_gnn(state, self.encode_action(action))  # [B, K, D]
-        return state + out if self.config.residual_dynamics else out
+        d = self.frame_dim
+        out = self.dynamics_gnn(state, self.encode_action(action))  # [B, K, d]
+        newest = state[..., -d:] + out if self.config.residual_dynamics else out
+        return torch.cat([state[..., d:], newest], dim=-1)
 
     def predict(self, state: torch.Tensor):
         """Eq. 5: value logits [B, S_v] and policy (logits [B, A] or (mu, sigma)) of a slot state."""
@@ -413,8 +425,10 @@ class ObjectZeroNet(_ZeroNet):
         return self.reward_head(next_state)
 
     def consistency_loss(self, pred_state: torch.Tensor, target_state: torch.Tensor) -> torch.Tensor:
-        """Paper §4.2: MSE between predicted and encoded next slots, per sample [B] (mask/weight it)."""
-        return ((pred_state - target_state.detach()) ** 2).mean(dim=(1, 2))
+        """Paper §4.2: MSE between predicted and encoded next slots, per sample [B] (mask/weight it); with stacked
+        frames, over the newest frame only (the older ones were the targets of earlier steps)."""
+        d = self.frame_dim
+        return ((pred_state[..., -d:] - target_state[..., -d:].detach()) ** 2).mean(dim=(1, 2))
 
 
 # ----------------------------------------------------------------------------------------------

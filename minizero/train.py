@@ -127,6 +127,10 @@ class Config:
     Object Reaching's finger needs ~8 env steps to settle on a joint target, so where it goes next depends on its
     velocity, which one frame does not show; yet 2 frames of mask slots did not learn it (data/results/README.md,
     session 7)."""
+    stack_dynamics: str = "all"
+    """ObjectZero with --frame-stack n > 1: all (the dynamics predicts every frame of each slot, the older ones
+    copies of the state's; consistency over all) | newest (the older frames are shifted along from the state and
+    only the newest is predicted and compared: gnn.NetConfig.stacked_frames)."""
     head_width: int = 0
     """ObjectZero: node output width of the head GNNs (ReLU'd, summed over slots); 0 = slot size (OZ-fork)."""
     residual_dynamics: bool = False
@@ -209,6 +213,8 @@ def validate(cfg: Config) -> Config:
         raise ValueError("--num-candidates must be >= 2 for a search with several simulations")
     if cfg.frame_stack < 1:
         raise ValueError(f"--frame-stack must be >= 1 (1 = one observation per state), got {cfg.frame_stack}")
+    if cfg.stack_dynamics not in ("all", "newest"):
+        raise ValueError(f"--stack-dynamics {cfg.stack_dynamics!r} is not known; choose all or newest")
     if cfg.head_width < 0:
         raise ValueError(f"--head-width must be >= 0 (0 = the slot size), got {cfg.head_width}")
     if not cfg.reward_from:
@@ -244,7 +250,8 @@ def net_config(cfg: Config, env, observer: Observer) -> gnn.NetConfig:
     space = env.action_space
     kw = dict(num_actions=int(space.n)) if hasattr(space, "n") else dict(action_dim=int(space.shape[0]))
     if cfg.agent == "objectzero":
-        kw.update(num_slots=observer.num_slots, slot_dim=observer.slot_dim, hidden=cfg.hidden)
+        kw.update(num_slots=observer.num_slots, slot_dim=observer.slot_dim, hidden=cfg.hidden,
+                  stacked_frames=cfg.frame_stack if cfg.stack_dynamics == "newest" else 1)
     else:
         kw.update(image_size=env.observation_space.shape[0], in_channels=3 * cfg.frame_stack)
     value_support = gnn.Support(-cfg.value_max, cfg.value_max, 51)

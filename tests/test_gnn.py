@@ -101,6 +101,32 @@ def test_residual_dynamics_adds_the_same_gnn_output_to_the_slots():
     torch.testing.assert_close(residual.dynamics(slots, a), slots + direct.dynamics(slots, a))
 
 
+@pytest.mark.parametrize("residual", [False, True])
+def test_stacked_frames_shift_the_older_frames_and_predict_only_the_newest(residual):
+    """stacked_frames=2 (slot = [older, newest], D/2 each): the next state's older half is the state's newest half,
+    exactly; the GNN predicts only D/2 numbers per slot; consistency reads only the newest half."""
+    torch.manual_seed(5)
+    d = D // 2
+    net = ObjectZeroNet(oz_config(4, stacked_frames=2, residual_dynamics=residual))
+    assert net.dynamics_gnn.node_mlp[-1].out_features == d
+    slots, a = torch.randn(3, 4, D), torch.full((3,), 1, dtype=torch.long)
+    nxt = net.dynamics(slots, a)
+    assert nxt.shape == slots.shape and torch.equal(nxt[..., :d], slots[..., d:])
+    new = net.dynamics_gnn(slots, net.encode_action(a))
+    torch.testing.assert_close(nxt[..., d:], slots[..., d:] + new if residual else new)
+    perm = torch.tensor([3, 1, 0, 2])
+    torch.testing.assert_close(net.dynamics(slots[:, perm], a), nxt[:, perm], atol=1e-5, rtol=0)  # equivariant
+    target = torch.randn(3, 4, D)
+    other = torch.cat([torch.randn(3, 4, d), target[..., d:]], -1)  # the same newest frame, another older one
+    torch.testing.assert_close(net.consistency_loss(nxt, target), net.consistency_loss(nxt, other))
+    torch.testing.assert_close(net.consistency_loss(nxt, target), ((nxt - target)[..., d:] ** 2).mean((1, 2)))
+    with pytest.raises(ValueError, match="stacked_frames"):
+        oz_config(4, stacked_frames=3)  # 16 numbers do not split into 3 frames
+    old = oz_config(4).to_dict()
+    del old["stacked_frames"]  # a checkpoint from before the field: the whole slot is predicted
+    assert make_net(old).dynamics_gnn.node_mlp[-1].out_features == D
+
+
 def test_transition_reward_reads_state_and_action_not_next_state():
     torch.manual_seed(3)
     K = 4

@@ -260,6 +260,20 @@ def test_state_pose_slots_drop_the_joint_velocities(tmp_path):
     assert train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))["net_config"]["slot_dim"] == 11
 
 
+def test_stack_dynamics_newest_predicts_only_the_newest_frame(tmp_path):
+    """--stack-dynamics newest with --frame-stack 2 builds a net whose dynamics shifts the older frame along; the
+    default (all) predicts the whole stacked slot, as the documented 2-frame runs did."""
+    with pytest.raises(ValueError, match="--stack-dynamics"):
+        train.parse_config(["--stack-dynamics", "oldest", "--run-dir", str(tmp_path)])
+    run_train(["--slots", "state-pose", "--frame-stack", "2", "--stack-dynamics", "newest", "--env-steps", "40"]
+              + TINY, tmp_path / "run")
+    nc = train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))["net_config"]
+    assert nc["slot_dim"] == 22 and nc["stacked_frames"] == 2
+    cfg = train.parse_config(["--slots", "state-pose", "--frame-stack", "2", "--run-dir", str(tmp_path / "b")])
+    play = selfplay.SelfPlay(cfg, torch.device("cpu"), seed_offset=0)
+    assert train.net_config(cfg, play.envs[0], play.observer).stacked_frames == 1
+
+
 def test_frame_stack_concatenates_each_env_s_last_observations():
     """Oldest first; an env whose episode starts again repeats its first observation; the nets read the result."""
     cfg = train.validate(train.Config(env="Shapes2D", agent="ez-v2", frame_stack=3, device="cpu"))
