@@ -215,6 +215,8 @@ def validate(cfg: Config) -> Config:
         raise ValueError(f"--frame-stack must be >= 1 (1 = one observation per state), got {cfg.frame_stack}")
     if cfg.stack_dynamics not in ("all", "newest"):
         raise ValueError(f"--stack-dynamics {cfg.stack_dynamics!r} is not known; choose all or newest")
+    if cfg.stack_dynamics == "newest" and cfg.agent != "objectzero":
+        raise ValueError("--stack-dynamics newest needs --agent objectzero (the EZ-V2 latent is not split by frame)")
     if cfg.head_width < 0:
         raise ValueError(f"--head-width must be >= 0 (0 = the slot size), got {cfg.head_width}")
     if not cfg.reward_from:

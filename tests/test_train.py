@@ -265,6 +265,8 @@ def test_stack_dynamics_newest_predicts_only_the_newest_frame(tmp_path):
     default (all) predicts the whole stacked slot, as the documented 2-frame runs did."""
     with pytest.raises(ValueError, match="--stack-dynamics"):
         train.parse_config(["--stack-dynamics", "oldest", "--run-dir", str(tmp_path)])
+    with pytest.raises(ValueError, match="--stack-dynamics newest needs --agent objectzero"):
+        train.parse_config(["--agent", "ez-v2", "--stack-dynamics", "newest", "--run-dir", str(tmp_path)])
     run_train(["--slots", "state-pose", "--frame-stack", "2", "--stack-dynamics", "newest", "--env-steps", "40"]
               + TINY, tmp_path / "run")
     nc = train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))["net_config"]
