@@ -411,6 +411,8 @@ class ObjectZeroNet(_ZeroNet):
         d = self.frame_dim
         out = self.dynamics_gnn(state, self.encode_action(action))  # [B, K, d]
         newest = state[..., -d:] + out if self.config.residual_dynamics else out
+        if d == state.shape[-1]:  # one frame (the paper): no older frames to shift, no copy in the search's hot path
+            return newest
         return torch.cat([state[..., d:], newest], dim=-1)
 
     def predict(self, state: torch.Tensor):
