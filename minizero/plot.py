@@ -13,6 +13,7 @@ train.py's progress.csv format: env_steps, success_rate, mean_return, ...), e.g.
 
 Run:
     python minizero/plot.py --results data/results --out data/fig2.png [--table]
+    python minizero/plot.py --results data/results --table        # prints the table, draws no figure
 In code: `figure2(load_results("data/results"), "data/fig2.png")`; attention maps of a slots checkpoint:
 `attention_maps("data/slots/ObjectReaching_slate.pt", frames, "maps.png")` (drawn by pretrain_slots.attention_figure).
 """
@@ -145,10 +146,10 @@ class PlotArgs:
     """Draw the paper's Fig. 2 from every run CSV under --results."""
     results: str = "data/results"
     """folder laid out as <env>/<method>/seed<k>.csv (or seed<k>/progress.csv)"""
-    out: str = "data/fig2.png"
-    """PNG to write"""
+    out: str | None = None
+    """PNG to write; default data/fig2.png, except that --table alone draws no figure"""
     table: bool = False
-    """also print the README's results table (each seed's last evaluation, mean +- std over seeds)"""
+    """print the README's results table (each seed's last evaluation, mean +- std over seeds)"""
     methods: tuple[str, ...] = ()
     """keep only the method folders matching one of these shell patterns (e.g. '*_v8*' 'ocrl*'); () = all"""
 
@@ -168,13 +169,15 @@ def main(argv: list[str] | None = None) -> str:
         raise SystemExit(f"error: no seed*.csv or seed*/progress.csv under {args.results!r} (layout "
                          f"<env>/<method>/seed<k>.csv) match --methods {list(args.methods) or '(all)'}; run "
                          f"train.py / baselines.py with --run-dir there first")
-    figure2(results, args.out)
     for env, methods in results.items():
         print(env + ": " + ", ".join(f"{m} x{len(r)}" for m, r in methods.items()))
-    print(f"wrote {args.out}")
+    out = args.out or (None if args.table else "data/fig2.png")  # --table alone leaves the committed figure be
+    if out:
+        figure2(results, out)
+        print(f"wrote {out}")
     if args.table:
         print(results_table(results))
-    return args.out
+    return out
 
 
 if __name__ == "__main__":

@@ -129,6 +129,17 @@ def test_cli_methods_filter_keeps_matching_runs_and_prints_the_table(results, tm
     assert proc.returncode != 0 and "--methods ['dreamer*']" in proc.stderr
 
 
+def test_cli_table_alone_prints_and_draws_no_figure(results, tmp_path):
+    root, _ = results
+    cmd = [sys.executable, os.path.join(ROOT, "minizero", "plot.py"), "--results", str(root), "--table"]
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "| ObjectReaching | ocrl | 2 |" in proc.stdout and "wrote" not in proc.stdout
+    assert not (tmp_path / "data" / "fig2.png").exists()  # the default figure path, relative to cwd
+    proc = subprocess.run(cmd[:3] + [str(root)], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and (tmp_path / "data" / "fig2.png").read_bytes()[:4] == b"\x89PNG"
+
+
 def test_a_csv_without_env_steps_is_refused(tmp_path):
     p = tmp_path / "bad.csv"
     p.write_text("step,loss\n1,2\n")
