@@ -358,7 +358,8 @@ def grid_commands(cfg: Config) -> list[str]:
 def grid_table(root: str, tail: int = 3) -> str:
     """Markdown table of the grid runs under root/<point>/seed<k>/progress.csv (or root/<point>/seed<k>.csv), one
     row per point, best first by the return over its last `tail` evaluations (one 30-episode evaluation is noisy);
-    the last evaluation's return and success beside it; each a mean over the seeds found."""
+    the last evaluation's return and success beside it; each a mean over the seeds found, +- their std where
+    there are several."""
     from minizero.plot import read_run  # train.py's progress.csv -> {column: array}, sorted by env_steps
 
     pattern = re.compile("_".join(f"{k}(?P<{k}>[^_]+)" for k in GRID) + "$")
@@ -375,14 +376,18 @@ def grid_table(root: str, tail: int = 3) -> str:
     def mean(point, key, last):
         return np.mean([run[key][-last:].mean() for run in points[point]])
 
+    def cell(point, key, last, fmt):  # mean over seeds, and +- std over seeds (as in plot.py) where there are several
+        per_seed = [run[key][-last:].mean() for run in points[point]]
+        return format(np.mean(per_seed), fmt) + (f" +- {np.std(per_seed):.2f}" if len(per_seed) > 1 else "")
+
     lines = ["| " + " | ".join(GRID) + f" | seeds | env steps | return (last {tail} evals) | return (last eval) "
              "| success (last eval) |", "|" + "---|" * (len(GRID) + 5)]
     for point in sorted(points, key=lambda p: -mean(p, "mean_return", tail)):
         values = pattern.match(point).groupdict().values()
         steps = min(int(run["env_steps"][-1]) for run in points[point])
         lines.append(f"| {' | '.join(values)} | {len(points[point])} | {steps} "
-                     f"| {mean(point, 'mean_return', tail):+.2f} | {mean(point, 'mean_return', 1):+.2f} "
-                     f"| {mean(point, 'success_rate', 1):.2f} |")
+                     f"| {cell(point, 'mean_return', tail, '+.2f')} | {cell(point, 'mean_return', 1, '+.2f')} "
+                     f"| {cell(point, 'success_rate', 1, '.2f')} |")
     return "\n".join(lines)
 
 

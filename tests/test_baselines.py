@@ -99,7 +99,7 @@ def test_grid_table_ranks_points_by_their_last_evaluations(tmp_path):
     table = baselines.grid_table(str(tmp_path)).splitlines()
     assert len(table) == 4 and "99" not in "".join(table)
     assert table[2].split(" | ")[:7] == ["| 0.001", "128", "32", "0.0", "0.2", "2", "4000"]
-    assert table[2].split(" | ")[7:9] == ["+1.00", "+1.50"]  # mean over seeds of (2, 0) and of (3, 0)
+    assert table[2].split(" | ")[7:10] == ["+1.00 +- 1.00", "+1.50 +- 1.50", "0.00 +- 0.00 |"]  # (2, 0), (3, 0)
     assert table[3].startswith("| 0.0001 | 512 | 128 | 0.01 | 0.1 | 1 | 4000 | +0.00 | +2.00 |")
     with pytest.raises(ValueError, match="no grid runs"):
         baselines.grid_table(str(tmp_path / "empty"))
