@@ -373,16 +373,16 @@ def grid_table(root: str, tail: int = 3) -> str:
         raise ValueError(f"no grid runs under {root!r}: expected <point>/seed<k>/progress.csv with point names like "
                          f"the run dirs of --grid ({grid_commands(Config())[0].split('/')[-2]})")
 
-    def mean(point, key, last):
-        return np.mean([run[key][-last:].mean() for run in points[point]])
+    def per_seed(point, key, last):  # each seed's mean over its last `last` evaluations
+        return [run[key][-last:].mean() for run in points[point]]
 
     def cell(point, key, last, fmt):  # mean over seeds, and +- std over seeds (as in plot.py) where there are several
-        per_seed = [run[key][-last:].mean() for run in points[point]]
-        return format(np.mean(per_seed), fmt) + (f" +- {np.std(per_seed):.2f}" if len(per_seed) > 1 else "")
+        values = per_seed(point, key, last)
+        return format(np.mean(values), fmt) + (f" +- {np.std(values):.2f}" if len(values) > 1 else "")
 
     lines = ["| " + " | ".join(GRID) + f" | seeds | env steps | return (last {tail} evals) | return (last eval) "
              "| success (last eval) |", "|" + "---|" * (len(GRID) + 5)]
-    for point in sorted(points, key=lambda p: -mean(p, "mean_return", tail)):
+    for point in sorted(points, key=lambda p: -np.mean(per_seed(p, "mean_return", tail))):
         values = pattern.match(point).groupdict().values()
         steps = min(int(run["env_steps"][-1]) for run in points[point])
         lines.append(f"| {' | '.join(values)} | {len(points[point])} | {steps} "
