@@ -11,8 +11,11 @@ Runs are read from data/results/<env>/<method>/seed<k>.csv or .../seed<k>/progre
 train.py's progress.csv format: env_steps, success_rate, mean_return, ...), e.g. a run made with
 `python minizero/train.py --run-dir data/results/ObjectReaching/objectzero/seed0`.
 
+Each panel also shows the uniform random policy's level (RANDOM_POLICY, dashed), the reference of every curve.
+
 Run:
     python minizero/plot.py --results data/results --out data/fig2.png [--table]
+    python minizero/plot.py --results data/results data/results/grid ...   # several folders: their runs merge
     python minizero/plot.py --results data/results --table        # prints the table, draws no figure
 In code: `figure2(load_results("data/results"), "data/fig2.png")`; attention maps of a slots checkpoint:
 `attention_maps("data/slots/ObjectReaching_slate.pt", frames, "maps.png")` (drawn by pretrain_slots.attention_figure).
@@ -34,6 +37,12 @@ from minizero.pretrain_slots import attention_figure  # Fig. 3/4 figure: one hel
 ENV_ORDER = ["ObjectReaching", "BlockLifting", "Shapes2D"]
 METHOD_ORDER = ["objectzero", "ez-v2", "dreamerv3", "roca", "ocrl", "oc-ca", "oc-sa"]
 METRICS = {"success_rate": "success rate", "mean_return": "return"}
+# The uniform random policy, measured by `python benchmarks/bench_envs.py` (benchmarks/RESULTS.md): ObjectReaching
+# over 300 episodes (its return is its success: reward 1 for the target, 0 otherwise), the others on the 30 evaluation
+# episodes that train.py and baselines.py use.
+RANDOM_POLICY = {"ObjectReaching": {"success_rate": 0.257, "mean_return": 0.257},
+                 "BlockLifting": {"success_rate": 0.0, "mean_return": 2.58},
+                 "Shapes2D": {"success_rate": 0.067, "mean_return": -1.11}}
 
 
 def read_run(path: str) -> dict[str, np.ndarray]:
@@ -52,15 +61,17 @@ def _ordered(names, known):
     return sorted(names, key=lambda n: (known.index(n) if n in known else len(known), n))
 
 
-def load_results(root: str = "data/results") -> dict[str, dict[str, list[dict]]]:
-    """{env: {method: [run, ...]}} of every seed CSV under root (see the module docstring for the layout)."""
+def load_results(*roots: str) -> dict[str, dict[str, list[dict]]]:
+    """{env: {method: [run, ...]}} of every seed CSV under each root (default data/results; the layout is in the
+    module docstring). Several roots merge, e.g. data/results/grid adds PPO's grid points as Shapes2D methods."""
     found: dict[str, dict[str, list]] = {}
-    paths = glob.glob(os.path.join(root, "*", "*", "seed*.csv")) + \
-        glob.glob(os.path.join(root, "*", "*", "seed*", "progress.csv"))
-    for path in sorted(paths):
-        rel = os.path.relpath(path, root).split(os.sep)
-        env, method, seed = rel[0], rel[1], int(re.sub(r"\D", "", rel[2]) or 0)
-        found.setdefault(env, {}).setdefault(method, []).append(dict(read_run(path), seed=seed, path=path))
+    for root in roots or ("data/results",):
+        paths = glob.glob(os.path.join(root, "*", "*", "seed*.csv")) + \
+            glob.glob(os.path.join(root, "*", "*", "seed*", "progress.csv"))
+        for path in sorted(paths):
+            rel = os.path.relpath(path, root).split(os.sep)
+            env, method, seed = rel[0], rel[1], int(re.sub(r"\D", "", rel[2]) or 0)
+            found.setdefault(env, {}).setdefault(method, []).append(dict(read_run(path), seed=seed, path=path))
     return {e: {m: found[e][m] for m in _ordered(found[e], METHOD_ORDER)} for e in _ordered(found, ENV_ORDER)}
 
 
@@ -79,15 +90,19 @@ def mean_std(runs: list[dict], key: str, num: int = 100) -> tuple[np.ndarray, np
     return grid, ys.mean(0), ys.std(0)
 
 
-def figure2(results: dict, path: str | None = None, metrics=tuple(METRICS), num: int = 100):
-    """Paper Fig. 2: a row per metric, a column per task, a line (mean) and band (+-std) per method."""
+def figure2(results: dict, path: str | None = None, metrics=tuple(METRICS), num: int = 100,
+            reference: dict | None = None, labels: dict | None = None):
+    """Paper Fig. 2: a row per metric, a column per task, a line (mean) and band (+-std) per method; reference
+    ({env: {metric: level}}, e.g. RANDOM_POLICY) adds a dashed grey line per panel. labels ({method folder: name})
+    renames methods in the legend; the colour follows the name, so two folders with one name share a colour."""
     import matplotlib.pyplot as plt
 
     if not results:
         raise ValueError("no runs to plot: expected data/results/<env>/<method>/seed<k>.csv files "
                          "(train.py / baselines.py progress.csv); run some first or pass --results DIR")
     envs = list(results)
-    methods = _ordered({m for e in envs for m in results[e]}, METHOD_ORDER)
+    name = {m: (labels or {}).get(m, m) for e in envs for m in results[e]}
+    methods = _ordered(set(name.values()), METHOD_ORDER)
     n = len(methods)  # one colour per method in every panel, distinct however many methods there are
     colors = {m: plt.cm.tab10(i) if n <= 10 else plt.cm.tab20(i) if n <= 20 else plt.cm.turbo(i / (n - 1))
               for i, m in enumerate(methods)}
@@ -97,8 +112,12 @@ def figure2(results: dict, path: str | None = None, metrics=tuple(METRICS), num:
             ax = axes[i, j]
             for m, runs in results[env].items():
                 grid, mean, std = mean_std(runs, key, num)
-                ax.plot(grid, mean, color=colors[m], label=f"{m} ({len(runs)} seeds)")
-                ax.fill_between(grid, mean - std, mean + std, color=colors[m], alpha=0.2, linewidth=0)
+                c = colors[name[m]]
+                ax.plot(grid, mean, color=c, label=f"{name[m]} ({len(runs)} seeds)")
+                ax.fill_between(grid, mean - std, mean + std, color=c, alpha=0.2, linewidth=0)
+            if key in (reference or {}).get(env, {}):
+                ax.axhline(reference[env][key], color="grey", linestyle="--", linewidth=1, label="random policy")
+            ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:g}k")  # 20k, not 20000: the ticks stay apart
             ax.set_xlabel("env steps")
             ax.set_ylabel(METRICS.get(key, key))
             ax.grid(alpha=0.3)
@@ -106,7 +125,7 @@ def figure2(results: dict, path: str | None = None, metrics=tuple(METRICS), num:
                 ax.set_title(env)
             if key == "success_rate":
                 ax.set_ylim(-0.05, 1.05)
-        axes[0, j].legend(fontsize=7)
+        axes[0, j].legend(fontsize=7, loc="upper right")  # the success panels' upper right is mostly empty
     fig.tight_layout()
     if path is not None:
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
@@ -144,14 +163,19 @@ def attention_maps(checkpoint: str, frames: np.ndarray, path: str, title: str = 
 @dataclass
 class PlotArgs:
     """Draw the paper's Fig. 2 from every run CSV under --results."""
-    results: str = "data/results"
-    """folder laid out as <env>/<method>/seed<k>.csv (or seed<k>/progress.csv)"""
+    results: tuple[str, ...] = ("data/results",)
+    """folders laid out as <env>/<method>/seed<k>.csv (or seed<k>/progress.csv); several merge"""
     out: str | None = None
     """PNG to write; default data/fig2.png, except that --table alone draws no figure"""
     table: bool = False
     """print the README's results table (each seed's last evaluation, mean +- std over seeds)"""
     methods: tuple[str, ...] = ()
     """keep only the method folders matching one of these shell patterns (e.g. '*_v8*' 'ocrl*'); () = all"""
+    labels: tuple[str, ...] = ()
+    """METHOD=NAME pairs: the legend calls that method folder NAME (e.g. 'ocrl_cpu_v1=PPO (OCRL)'); folders given
+    one NAME share its colour"""
+    random: bool = True
+    """draw the random policy's level (RANDOM_POLICY) in each panel; --no-random leaves it out"""
 
 
 def main(argv: list[str] | None = None) -> str:
@@ -160,20 +184,24 @@ def main(argv: list[str] | None = None) -> str:
 
     matplotlib.use("Agg")  # a file, no window
     args = tyro.cli(PlotArgs, args=argv)
-    results = load_results(args.results)
+    bad = [x for x in args.labels if "=" not in x]
+    if bad:
+        raise SystemExit(f"error: --labels {bad} has no '='; give METHOD=NAME pairs, e.g. 'ocrl_cpu_v1=PPO (OCRL)'")
+    labels = dict(x.split("=", 1) for x in args.labels)
+    results = load_results(*args.results)
     if args.methods:  # keep the matching methods, and the tasks that still have one
         results = {env: {m: runs for m, runs in methods.items() if any(fnmatch.fnmatch(m, p) for p in args.methods)}
                    for env, methods in results.items()}
         results = {env: methods for env, methods in results.items() if methods}
     if not results:
-        raise SystemExit(f"error: no seed*.csv or seed*/progress.csv under {args.results!r} (layout "
+        raise SystemExit(f"error: no seed*.csv or seed*/progress.csv under {list(args.results)} (layout "
                          f"<env>/<method>/seed<k>.csv) match --methods {list(args.methods) or '(all)'}; run "
                          f"train.py / baselines.py with --run-dir there first")
     for env, methods in results.items():
         print(env + ": " + ", ".join(f"{m} x{len(r)}" for m, r in methods.items()))
     out = args.out or (None if args.table else "data/fig2.png")  # --table alone leaves the committed figure be
     if out:
-        figure2(results, out)
+        figure2(results, out, reference=RANDOM_POLICY if args.random else None, labels=labels)
         print(f"wrote {out}")
     if args.table:
         print(results_table(results))

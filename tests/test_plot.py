@@ -103,6 +103,43 @@ def test_every_method_gets_its_own_colour(tmp_path, n):
     plt.close(fig)
 
 
+def test_reference_is_a_dashed_line_at_its_level_in_its_tasks_panels_only(results):
+    root, _ = results
+    fig = plot.figure2(plot.load_results(str(root)), reference={"ObjectReaching": {"success_rate": 0.25,
+                                                                                    "mean_return": -0.5}})
+    axes = np.array(fig.axes).reshape(2, 2)
+    for ax, level in ((axes[0, 0], 0.25), (axes[1, 0], -0.5)):
+        ref = [ln for ln in ax.get_lines() if ln.get_label() == "random policy"]
+        assert len(ref) == 1 and ref[0].get_linestyle() == "--"
+        np.testing.assert_allclose(ref[0].get_ydata(), level)
+    assert "random policy" in [t.get_text() for t in axes[0, 0].get_legend().get_texts()]
+    assert not [ln for ax in axes[:, 1] for ln in ax.get_lines() if ln.get_label() == "random policy"]
+    plt.close(fig)
+
+
+def test_labels_rename_methods_and_one_name_keeps_one_colour(results):
+    root, _ = results
+    res = plot.load_results(str(root))
+    res["Shapes2D"] = {"ocrl-other": res["Shapes2D"]["objectzero"]}  # another folder, to be given ocrl's name
+    fig = plot.figure2(res, labels={"ocrl": "PPO", "ocrl-other": "PPO"})
+    legend = {ax.get_title(): [ln.get_label() for ln in ax.get_lines()] for ax in fig.axes[:2]}
+    assert legend == {"ObjectReaching": ["objectzero (2 seeds)", "PPO (2 seeds)"], "Shapes2D": ["PPO (1 seeds)"]}
+    ppo = {ln.get_color() for ax in fig.axes for ln in ax.get_lines() if ln.get_label().startswith("PPO")}
+    assert len(ppo) == 1
+    plt.close(fig)
+    with pytest.raises(SystemExit, match="METHOD=NAME"):
+        plot.main(["--results", str(root), "--labels", "ocrl:PPO"])
+
+
+def test_several_results_folders_merge(results, tmp_path):
+    """A second folder (as data/results/grid holds PPO's grid points) adds its methods beside the first's."""
+    root, _ = results
+    write_run(tmp_path / "grid" / "Shapes2D" / "lr0.1" / "seed0.csv", [0, 100], [0.0, 0.2], [-1.0, 0.5])
+    res = plot.load_results(str(root), str(tmp_path / "grid"))
+    assert list(res["Shapes2D"]) == ["objectzero", "lr0.1"] and list(res["ObjectReaching"]) == ["objectzero", "ocrl"]
+    assert plot.load_results(str(tmp_path / "grid"))["Shapes2D"]["lr0.1"][0]["mean_return"][-1] == 0.5
+
+
 def test_cli_writes_a_png_and_refuses_an_empty_folder(results, tmp_path):
     root, _ = results
     out = tmp_path / "fig" / "fig2.png"
