@@ -113,7 +113,7 @@ def figure2(results: dict, path: str | None = None, metrics=tuple(METRICS), num:
             for m, runs in results[env].items():
                 grid, mean, std = mean_std(runs, key, num)
                 c = colors[name[m]]
-                ax.plot(grid, mean, color=c, label=f"{name[m]} ({len(runs)} seeds)")
+                ax.plot(grid, mean, color=c, label=f"{name[m]} ({len(runs)} seed{'s' * (len(runs) > 1)})")
                 ax.fill_between(grid, mean - std, mean + std, color=c, alpha=0.2, linewidth=0)
             if key in (reference or {}).get(env, {}):
                 ax.axhline(reference[env][key], color="grey", linestyle="--", linewidth=1, label="random policy")
@@ -125,11 +125,15 @@ def figure2(results: dict, path: str | None = None, metrics=tuple(METRICS), num:
                 ax.set_title(env)
             if key == "success_rate":
                 ax.set_ylim(-0.05, 1.05)
-        axes[0, j].legend(fontsize=7, loc="upper right")  # the success panels' upper right is mostly empty
-    fig.tight_layout()
+    fig.tight_layout()  # before the legends, so that a long one below a column does not shrink the panels
+    for j, env in enumerate(envs):
+        if len(results[env]) <= 6:  # a few lines: inside, where the success panels are mostly empty
+            axes[0, j].legend(fontsize=7, loc="upper right")
+        else:  # many (notebook 03 plots every run): below the column, covering no curve
+            axes[-1, j].legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.2))
     if path is not None:
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        fig.savefig(path, dpi=120)
+        fig.savefig(path, dpi=120, bbox_inches="tight")  # "tight" keeps a legend below the panels in the PNG
     return fig
 
 

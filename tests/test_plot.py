@@ -100,6 +100,7 @@ def test_every_method_gets_its_own_colour(tmp_path, n):
     fig = plot.figure2(plot.load_results(str(tmp_path)))
     colours = {ln.get_label().split(" ")[0]: ln.get_color() for ln in fig.axes[0].get_lines()}
     assert len(colours) == n and len({tuple(c) for c in colours.values()}) == n
+    assert fig.axes[0].get_legend() is None and fig.axes[1].get_legend() is not None  # so many: below the column
     plt.close(fig)
 
 
@@ -123,7 +124,7 @@ def test_labels_rename_methods_and_one_name_keeps_one_colour(results):
     res["Shapes2D"] = {"ocrl-other": res["Shapes2D"]["objectzero"]}  # another folder, to be given ocrl's name
     fig = plot.figure2(res, labels={"ocrl": "PPO", "ocrl-other": "PPO"})
     legend = {ax.get_title(): [ln.get_label() for ln in ax.get_lines()] for ax in fig.axes[:2]}
-    assert legend == {"ObjectReaching": ["objectzero (2 seeds)", "PPO (2 seeds)"], "Shapes2D": ["PPO (1 seeds)"]}
+    assert legend == {"ObjectReaching": ["objectzero (2 seeds)", "PPO (2 seeds)"], "Shapes2D": ["PPO (1 seed)"]}
     ppo = {ln.get_color() for ax in fig.axes for ln in ax.get_lines() if ln.get_label().startswith("PPO")}
     assert len(ppo) == 1
     plt.close(fig)
