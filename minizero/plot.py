@@ -11,7 +11,8 @@ Runs are read from data/results/<env>/<method>/seed<k>.csv or .../seed<k>/progre
 train.py's progress.csv format: env_steps, success_rate, mean_return, ...), e.g. a run made with
 `python minizero/train.py --run-dir data/results/ObjectReaching/objectzero/seed0`.
 
-Each panel also shows the uniform random policy's level (RANDOM_POLICY, dashed), the reference of every curve.
+The CLI also draws the uniform random policy's level in each panel (RANDOM_POLICY, dashed; `figure2(..., reference=)`),
+the reference every curve has to pass.
 
 Run:
     python minizero/plot.py --results data/results --out data/fig2.png [--table]
