@@ -114,7 +114,8 @@ def figure2(results: dict, path: str | None = None, metrics=tuple(METRICS), num:
             for m, runs in results[env].items():
                 grid, mean, std = mean_std(runs, key, num)
                 c = colors[name[m]]
-                ax.plot(grid, mean, color=c, label=f"{name[m]} ({len(runs)} seed{'s' * (len(runs) > 1)})")
+                seeds = f"{len(runs)} seeds" if len(runs) > 1 else "1 seed"
+                ax.plot(grid, mean, color=c, label=f"{name[m]} ({seeds})")
                 ax.fill_between(grid, mean - std, mean + std, color=c, alpha=0.2, linewidth=0)
             if key in (reference or {}).get(env, {}):
                 ax.axhline(reference[env][key], color="grey", linestyle="--", linewidth=1, label="random policy")

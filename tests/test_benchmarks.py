@@ -99,9 +99,14 @@ def test_bench_dreamerv3_names_the_missing_package():
 
 def test_random_policy_return_reproduces_the_shapes2d_reference():
     """The random-policy reference every Shapes2D curve is read against: -1.11 +- 0.34 (SE), success 0.067, on the
-    30 evaluation episodes (data/results/README.md). A change to the env's rules or its seeding moves it."""
+    30 evaluation episodes (data/results/README.md). A change to the env's rules or its seeding moves it, and the
+    level that plot.py draws in Fig. 2 must be this measurement."""
+    from minizero import plot
+
     s = bench_envs.random_policy_return("Shapes2D", 30)
     assert abs(s["return"] - (-1.107)) < 1e-3 and abs(s["success"] - 2 / 30) < 1e-9
+    drawn = {"success_rate": round(s["success"], 3), "mean_return": round(s["return"], 2)}
+    assert plot.RANDOM_POLICY["Shapes2D"] == drawn
 
 
 # ---------------------------------------------------------------- ObjectReaching probe
