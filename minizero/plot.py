@@ -118,7 +118,7 @@ def figure2(results: dict, path: str | None = None, metrics=tuple(METRICS), num:
                 ax.plot(grid, mean, color=c, label=f"{name[m]} ({seeds})")
                 ax.fill_between(grid, mean - std, mean + std, color=c, alpha=0.2, linewidth=0)
             if key in (reference or {}).get(env, {}):
-                ax.axhline(reference[env][key], color="grey", linestyle="--", linewidth=1, label="random policy")
+                ax.axhline(reference[env][key], color="black", linestyle="--", linewidth=1, label="random policy")  # tab10 has a grey
             ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:g}k")  # 20k, not 20000: the ticks stay apart
             ax.set_xlabel("env steps")
             ax.set_ylabel(METRICS.get(key, key))

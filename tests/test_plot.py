@@ -7,6 +7,7 @@ import sys
 import matplotlib
 
 matplotlib.use("Agg")
+import matplotlib.colors as mcolors
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
@@ -91,15 +92,18 @@ def test_same_method_same_colour_in_every_panel(results):
     plt.close(fig)
 
 
-@pytest.mark.parametrize("n", [12, 25])
+@pytest.mark.parametrize("n", [8, 12, 25])
 def test_every_method_gets_its_own_colour(tmp_path, n):
     """More methods than tab10 (the README's figure plots 12) or tab20 (notebook 03 plots every run) has colours:
-    none may share one."""
+    none may share one, nor look like the random policy's dashed line (tab10's eighth colour is a grey)."""
     for i in range(n):
         write_run(tmp_path / "Shapes2D" / f"method{i:02d}" / "seed0.csv", [0, 100], [0.0, 0.01 * i], [0.0, i])
-    fig = plot.figure2(plot.load_results(str(tmp_path)))
-    colours = {ln.get_label().split(" ")[0]: ln.get_color() for ln in fig.axes[0].get_lines()}
+    fig = plot.figure2(plot.load_results(str(tmp_path)), reference={"Shapes2D": {"success_rate": 0.5}})
+    lines = fig.axes[0].get_lines()
+    ref = [mcolors.to_rgb(ln.get_color()) for ln in lines if ln.get_label() == "random policy"]
+    colours = {ln.get_label().split(" ")[0]: ln.get_color() for ln in lines if ln.get_label() != "random policy"}
     assert len(colours) == n and len({tuple(c) for c in colours.values()}) == n
+    assert len(ref) == 1 and min(np.linalg.norm(np.subtract(mcolors.to_rgb(c), ref[0])) for c in colours.values()) > 0.15
     assert fig.axes[0].get_legend() is None and fig.axes[1].get_legend() is not None  # so many: below the column
     plt.close(fig)
 
