@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import random
+import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -561,7 +562,15 @@ def train(cfg: Config) -> dict:
     return result
 
 
+def stop_like_ctrl_c(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None):
+    # `kill` (SIGTERM) saves a checkpoint and exits, as Ctrl-C does. A job started in the background (`nohup ... &`)
+    # inherits an ignored SIGINT, so `kill -INT` is given its Ctrl-C meaning back too.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, stop_like_ctrl_c)
     try:
         cfg = parse_config(sys.argv[1:] if argv is None else argv)
     except ValueError as e:
