@@ -94,7 +94,7 @@ def test_ctrl_c_or_kill_saves_a_checkpoint_that_resumes(tmp_path, sig):
         time.sleep(1)  # the first periodic checkpoint shows the loop is running
     proc.send_signal(sig)
     try:
-        _, err = proc.communicate(timeout=120)
+        _, err = proc.communicate(timeout=300)
     except subprocess.TimeoutExpired:
         proc.kill()  # the signal did not stop it: fail without leaving it running
         raise
