@@ -151,13 +151,18 @@ def test_greedy_planners_take_a_touch_of_the_target_and_the_safe_one_avoids_dist
     env.close()
 
 
-def test_probe_reaching_scores_an_oracle_run_and_refuses_other_runs(tiny_checkpoint, tmp_path):
-    d = tmp_path / "or"
+@pytest.fixture(scope="module")
+def tiny_reaching_checkpoint(tmp_path_factory):
+    d = tmp_path_factory.mktemp("or")
     args = [a if a != "Shapes2D" else "ObjectReaching" for a in TINY]
     proc = subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir", str(d)] + args,
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    proc = run("probe_reaching.py", str(d / "checkpoint.pt"), "--episodes", "1", "--candidates", "4")
+    return d / "checkpoint.pt"
+
+
+def test_probe_reaching_scores_an_oracle_run_and_refuses_other_runs(tiny_checkpoint, tiny_reaching_checkpoint):
+    proc = run("probe_reaching.py", str(tiny_reaching_checkpoint), "--episodes", "1", "--candidates", "4")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "greedy on the model's Q" in proc.stdout and proc.stdout.count("candidates: r_hat") == 3
     proc = run("probe_reaching.py", str(tiny_checkpoint), "--episodes", "1")
@@ -216,3 +221,28 @@ def test_reward_info_cache_is_reused_and_refused_for_another_slate(tmp_path):
     assert again.returncode == 0 and "held-out AUC" in again.stdout
     other = run("probe_reaching.py", *args, "--slate", "data/slots/Shapes2D_slate.pt")
     assert other.returncode != 0 and "holds another dataset" in other.stderr
+
+
+def test_trace_reaching_counts_every_episode_once_and_refuses_other_runs(tiny_checkpoint, tiny_reaching_checkpoint):
+    proc = run("trace_reaching.py", str(tiny_reaching_checkpoint), "--episodes", "2")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    counts = [int(line.split(": ")[1].split(" of ")[0]) for line in proc.stdout.splitlines() if line.startswith("ends")]
+    assert len(counts) == 3 and sum(counts) == 2
+    proc = run("trace_reaching.py", str(tiny_checkpoint))
+    assert proc.returncode != 0 and "needs an ObjectReaching one" in proc.stderr
+
+
+def test_trace_reaching_outcomes_agree_with_the_touch_rule():
+    """Random actions end most episodes on a cube within a few dozen steps. An episode that ends on the target has
+    the fingertip within the 2.1 cm touch distance of it; one that ends on a distractor or at the time limit does
+    not."""
+    import trace_reaching
+    from minizero.envs import REACH_THRESHOLD
+
+    rows = trace_reaching.trace(None, 6)
+    assert {r["outcome"] for r in rows} <= {"target", "distractor", "time limit"}
+    assert any(r["outcome"] != "time limit" for r in rows)
+    for r in rows:
+        assert (r["distance"] < REACH_THRESHOLD) == (r["outcome"] == "target"), r
+        assert r["steps"] == 125 if r["outcome"] == "time limit" else 1 <= r["steps"] <= 125, r
+        assert 0.0 <= r["action_std"] <= 1.0, r          # actions lie in [-1, 1]
