@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from minizero.envs import make_env
-from minizero.selfplay import Observer, env_action, run_search
+from minizero.selfplay import Observer, env_action, make_envs, run_search
 from minizero.worldmodel import load_net
 
 
@@ -28,10 +28,12 @@ def trace(checkpoint: str | None, episodes: int) -> list[dict]:
         if cfg.env != "ObjectReaching":
             raise SystemExit(f"{checkpoint}: a {cfg.env} run; this trace needs an ObjectReaching one")
         observer, gen = Observer(cfg, torch.device("cpu")), torch.Generator().manual_seed(0)
+        env = make_envs(cfg, 1)[0]  # the run's own env settings (image size, episode length)
         print(f"{checkpoint}: {counters['env_steps']} env steps, {counters['updates']} updates")
+    else:
+        env = make_env("ObjectReaching")
     rng, rows = np.random.default_rng(0), []
     for i in range(episodes):
-        env = make_env("ObjectReaching")
         obs, info = env.reset(seed=10_000 + i)
         if checkpoint:
             observer.reset()
@@ -50,7 +52,7 @@ def trace(checkpoint: str | None, episodes: int) -> list[dict]:
         outcome = "target" if reward > 0 else "distractor" if term else "time limit"
         rows.append(dict(outcome=outcome, steps=len(actions), distance=distance,
                          action_std=float(np.std(np.stack(actions), axis=0).mean())))
-        env.close()
+    env.close()
     return rows
 
 

@@ -240,9 +240,10 @@ def test_trace_reaching_outcomes_agree_with_the_touch_rule():
     from minizero.envs import REACH_THRESHOLD
 
     rows = trace_reaching.trace(None, 6)
+    limit = make_env("ObjectReaching").unwrapped.max_steps
     assert {r["outcome"] for r in rows} <= {"target", "distractor", "time limit"}
-    assert any(r["outcome"] != "time limit" for r in rows)
+    assert {"target", "distractor"} <= {r["outcome"] for r in rows}  # both touches occur, so the rule is exercised
     for r in rows:
         assert (r["distance"] < REACH_THRESHOLD) == (r["outcome"] == "target"), r
-        assert r["steps"] == 125 if r["outcome"] == "time limit" else 1 <= r["steps"] <= 125, r
+        assert r["steps"] == limit if r["outcome"] == "time limit" else 1 <= r["steps"] <= limit, r
         assert 0.0 <= r["action_std"] <= 1.0, r          # actions lie in [-1, 1]
