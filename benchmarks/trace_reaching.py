@@ -7,8 +7,13 @@ distractor, or at the 125-step limit. Per episode it also records the steps take
 distance to the target (mean abs over x, y, z, as the env's 2.1 cm touch test), and how much the actions vary
 (the mean over the 3 joints of each joint's standard deviation across the episode; uniform random actions: 0.58).
 
+A run on SLATE slots draws each episode's first slots from N(mu, sigma) (slots.py) with torch's global generator,
+so --seed fixes those draws: the same seed gives the same trace, and different seeds show how much the counts move
+with the draws alone (state and mask slots draw nothing).
+
     python benchmarks/trace_reaching.py runs/ObjectReaching_objectzero_s0/checkpoint.pt
     python benchmarks/trace_reaching.py --random
+    python benchmarks/trace_reaching.py runs/ObjectReaching_objectzero_s0/checkpoint.pt --seed 1
 """
 import argparse
 
@@ -21,8 +26,10 @@ from minizero.worldmodel import load_net
 
 
 @torch.no_grad()
-def trace(checkpoint: str | None, episodes: int) -> list[dict]:
-    """One dict per episode: outcome ("target", "distractor" or "time limit"), steps, final distance, action std."""
+def trace(checkpoint: str | None, episodes: int, seed: int = 0) -> list[dict]:
+    """One dict per episode: outcome ("target", "distractor" or "time limit"), steps, final distance, action std.
+    seed: torch's global generator (the slot-init draws of SLATE slots)."""
+    torch.manual_seed(seed)
     if checkpoint:
         net, cfg, counters = load_net(checkpoint)
         if cfg.env != "ObjectReaching":
@@ -61,11 +68,12 @@ def main():
     p.add_argument("checkpoint", nargs="?", help="a train.py checkpoint of an ObjectReaching run")
     p.add_argument("--random", action="store_true", help="uniform random actions instead of a checkpoint")
     p.add_argument("--episodes", type=int, default=30)
+    p.add_argument("--seed", type=int, default=0, help="torch's seed: the draws of SLATE's first slots per episode")
     a = p.parse_args()
     if bool(a.checkpoint) == a.random:
         p.error("give a checkpoint or --random (one of them)")
     torch.set_num_threads(1)
-    rows = trace(a.checkpoint, a.episodes)
+    rows = trace(a.checkpoint, a.episodes, a.seed)
     for k in ("target", "distractor", "time limit"):
         ended = [r for r in rows if r["outcome"] == k]
         steps = f", {np.mean([r['steps'] for r in ended]):.0f} steps on average" if ended else ""

@@ -232,6 +232,27 @@ def test_trace_reaching_counts_every_episode_once_and_refuses_other_runs(tiny_ch
     assert proc.returncode != 0 and "needs an ObjectReaching one" in proc.stderr
 
 
+@pytest.fixture(scope="module")
+def tiny_slate_reaching_checkpoint(tmp_path_factory):
+    """A tiny ObjectReaching run on the shipped SLATE slots, whose first slots per episode are random draws."""
+    d = tmp_path_factory.mktemp("or_slate")
+    args = [a if a != "Shapes2D" else "ObjectReaching" for a in TINY if a not in ("--slots", "oracle")]
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir", str(d)] + args,
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return str(d / "checkpoint.pt")
+
+
+def test_trace_reaching_of_slate_slots_repeats_for_a_seed_and_moves_with_it(tiny_slate_reaching_checkpoint):
+    """SLATE's first slots of an episode are drawn from torch's generator: the seed fixes the draws, so one seed
+    gives one trace, and another seed another trace (the policy sees other slots)."""
+    import trace_reaching
+
+    first, again, other = (trace_reaching.trace(tiny_slate_reaching_checkpoint, 2, seed=s) for s in (0, 0, 1))
+    assert first == again
+    assert [r["action_std"] for r in first] != [r["action_std"] for r in other]
+
+
 def test_trace_reaching_outcomes_agree_with_the_touch_rule():
     """Random actions end most episodes on a cube within a few dozen steps. An episode that ends on the target has
     the fingertip within the 2.1 cm touch distance of it; one that ends on a distractor or at the time limit does
