@@ -268,3 +268,20 @@ def test_trace_reaching_outcomes_agree_with_the_touch_rule():
         assert (r["distance"] < REACH_THRESHOLD) == (r["outcome"] == "target"), r
         assert r["steps"] == limit if r["outcome"] == "time limit" else 1 <= r["steps"] <= limit, r
         assert 0.0 <= r["action_std"] <= 1.0, r          # actions lie in [-1, 1]
+
+
+def test_slot_draws_move_sampled_slots_only_and_matching_ignores_slot_order():
+    import probe_slot_draws
+
+    d = np.load(os.path.join(ROOT, "data", "frames", "ObjectReaching_2000_s12345.npz"))
+    frames, masks = d["frames"][:200:40], d["masks"][:200:40]
+    sampled = probe_slot_draws.draws(os.path.join(ROOT, "data", "slots", "ObjectReaching_slate.pt"), frames, masks, 2)
+    learned = probe_slot_draws.draws(os.path.join(ROOT, "data", "slots", "ObjectReaching_slate_boqsa.pt"), frames,
+                                     masks, 2)
+    assert sampled["draw_distance"][0] > 0.1 and sampled["agreement"][0] < 1.0
+    assert learned["draw_distance"][0] == 0.0 and learned["agreement"][0] == pytest.approx(1.0)
+    assert 0 < sampled["image_distance"] and len(sampled["fg_ari"]) == 2
+    s, m = torch.randn(3, 4, 8), torch.rand(3, 4, 5, 5).softmax(1)
+    perm = torch.tensor([2, 0, 3, 1])
+    assert probe_slot_draws.matched_distance(s, m, s[:, perm], m[:, perm]) == pytest.approx(0.0, abs=1e-6)
+    assert probe_slot_draws.matched_distance(s, m, s + 1, m) == pytest.approx(2.0 * 2 ** 0.5, rel=1e-5)
