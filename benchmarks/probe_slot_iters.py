@@ -16,16 +16,23 @@ from minizero.pretrain_slots import discovery_metrics, load_frames
 from minizero.slots import load_checkpoint
 
 
-def main(paths: list[str], iterations=(3, 5, 7)) -> None:
+def scores(path: str, iterations=(3, 5, 7)) -> list[dict]:
+    """FG-ARI, mBO and best IoU per object id of checkpoint `path` on evaluate's held-out frames, per iteration count."""
+    model, meta = load_checkpoint(path)
+    data = load_frames(meta.get("env", "ObjectReaching"), 2000, 12345, "")         # evaluate's held-out frames
+    out = []
+    for iters in iterations:
+        model.slot_attention.iters = iters
+        torch.manual_seed(12345)                                                     # evaluate's slot samples
+        out.append(dict(iters=iters, **discovery_metrics(model, data["frames"], data["masks"])))
+    return out
+
+
+def main(paths: list[str]) -> None:
     configure_cpu(1)
     for path in paths:
-        model, meta = load_checkpoint(path)
-        data = load_frames(meta.get("env", "ObjectReaching"), 2000, 12345, "")     # evaluate's held-out frames
-        for iters in iterations:
-            model.slot_attention.iters = iters
-            torch.manual_seed(12345)                                                 # evaluate's slot samples
-            m = discovery_metrics(model, data["frames"], data["masks"])
-            print(f"{path} iters {iters}: FG-ARI {m['fg_ari']:.3f} mBO {m['mbo']:.3f} "
+        for m in scores(path):
+            print(f"{path} iters {m['iters']}: FG-ARI {m['fg_ari']:.3f} mBO {m['mbo']:.3f} "
                   f"best IoU per id {m['best_iou_by_id']}", flush=True)
 
 

@@ -285,3 +285,18 @@ def test_slot_draws_move_sampled_slots_only_and_matching_ignores_slot_order():
     perm = torch.tensor([2, 0, 3, 1])
     assert probe_slot_draws.matched_distance(s, m, s[:, perm], m[:, perm]) == pytest.approx(0.0, abs=1e-6)
     assert probe_slot_draws.matched_distance(s, m, s + 1, m) == pytest.approx(2.0 * 2 ** 0.5, rel=1e-5)
+
+
+def test_slot_iters_at_the_trained_three_iterations_give_the_shipped_metrics():
+    """At 3 iterations the probe scores a checkpoint exactly as `slots.py evaluate` did (its metrics JSON): same
+    frames, same slot samples. The learned-start BO-QSA checkpoint draws nothing, so its numbers are exact."""
+    import json
+
+    import probe_slot_iters
+
+    path = os.path.join(ROOT, "data", "slots", "ObjectReaching_slate_boqsa.pt")
+    shipped = json.load(open(path.replace(".pt", "_metrics.json")))
+    (three, five) = probe_slot_iters.scores(path, (3, 5))
+    assert three["fg_ari"] == pytest.approx(shipped["fg_ari"], abs=1e-4)
+    assert three["mbo"] == pytest.approx(shipped["mbo"], abs=1e-4)
+    assert five["iters"] == 5 and five["fg_ari"] != three["fg_ari"]
