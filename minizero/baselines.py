@@ -13,6 +13,10 @@ the previous step within an episode (§4.1). Defaults are OCRL's (configs/sb3/pp
 sb3_acnet/mlp.yaml): 4 envs x 512 steps per rollout (2048 / num_envs), batch 32, lr 3e-4, ent 0, clip 0.2,
 d_model 128, 8 heads, 1 post-LN layer, shared MLP 64-64 ReLU, heads 64 tanh, no orthogonal init.
 
+Checkpoints: model.zip and state.json after every evaluation, at the end, and on Ctrl-C or `kill` (SIGTERM),
+which stop the run at its next env step. Each holds PPO as it was after its last finished update: a rollout
+still being collected is dropped, and its env steps are not counted.
+
 Evaluation is train.py's: success rate and mean return over 30 episodes with the same episode seeds
 (10_000 + episode) every time, logged against env steps to <run_dir>/progress.csv in train.py's columns,
 so plot.py draws both. Needs `pip install -r requirements-baselines.txt` (stable-baselines3).
@@ -21,6 +25,7 @@ Run (from the repo root):
     python minizero/baselines.py --env ObjectReaching --env-steps 500000 --seed 0 \
         --run-dir data/results/ObjectReaching/ocrl/seed0
     python minizero/baselines.py --env Shapes2D --env-steps 100000 --lr 1e-4 --ent-coef 0.01
+    python minizero/baselines.py ... --resume    # continue a stopped run (same flags; --env-steps may grow)
     python minizero/baselines.py --grid          # print the grid-search command lines (with the other flags given)
     python minizero/baselines.py --grid-table runs/grid/Shapes2D   # rank the grid runs found there
 
@@ -31,12 +36,16 @@ paper-like grid around OCRL's defaults, 3 x 2 x 2 x 2 x 2 = 48 runs per task and
 """
 from __future__ import annotations
 
+import dataclasses
 import glob
 import itertools
+import json
 import os
 import re
+import signal
 import sys
 import time
+import zipfile
 from dataclasses import dataclass, fields
 
 import gymnasium as gym
@@ -44,7 +53,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from minizero.common import configure_cpu, pick_device
+from minizero.common import atomic_write_text, configure_cpu, pick_device
 from minizero.selfplay import ORACLE_OBJECTS, oracle_slots
 # the same slots, env options and CSV format as ObjectZero's runs
 from minizero.train import SHIPPED_SLOTS, make_envs, write_csv
@@ -70,7 +79,10 @@ class Config:
     device: str = "auto"
     """auto (CUDA when present) | cpu | cuda."""
     run_dir: str = ""
-    """Where progress.csv and model.zip go; default runs/<env>_ocrl_s<seed>."""
+    """Where progress.csv, model.zip and state.json go; default runs/<env>_ocrl_s<seed>."""
+    resume: bool = False
+    """Continue from <run_dir>/model.zip and state.json (PPO's weights, optimizer and step count; the CSV rows).
+    The envs start new episodes, so a resumed run is not bit-exact with an uninterrupted one."""
     slots_checkpoint: str = ""
     """Frozen slots extractor; default: the env's entry in train.py's SHIPPED_SLOTS (the same slots as ObjectZero)."""
     slots: str = "learned"
@@ -231,16 +243,19 @@ class SlotTransformer(BaseFeaturesExtractor):
         return self.shared(self.encoder(x)[:, 0])  # CLS -> [B, 64]
 
 
-def make_ppo(cfg: Config, vec_env, device: torch.device) -> PPO:
-    policy_kwargs = dict(
+def policy_kwargs(cfg: Config) -> dict:
+    return dict(
         features_extractor_class=SlotTransformer,
         features_extractor_kwargs=dict(d_model=cfg.d_model, nhead=cfg.nhead, num_layers=cfg.num_layers,
                                        dim_feedforward=cfg.dim_feedforward, dropout=cfg.dropout),
         net_arch=dict(pi=[64], vf=[64]), activation_fn=nn.Tanh, ortho_init=False)  # OCRL sb3_acnet/mlp.yaml
+
+
+def make_ppo(cfg: Config, vec_env, device: torch.device) -> PPO:
     return PPO("MlpPolicy", vec_env, learning_rate=cfg.lr, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
                n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,
                ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm,
-               policy_kwargs=policy_kwargs, seed=cfg.seed, device=str(device), verbose=0)
+               policy_kwargs=policy_kwargs(cfg), seed=cfg.seed, device=str(device), verbose=0)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -269,27 +284,37 @@ def evaluate(model: PPO, envs: list[SlotsObservation], episodes: int, determinis
 
 
 class EvalLog(BaseCallback):
-    """Every cfg.eval_interval env steps: evaluate, append a row, rewrite progress.csv atomically."""
+    """Every cfg.eval_interval env steps: evaluate, append a row, rewrite progress.csv atomically. After each
+    evaluation, at the next rollout's start, save the checkpoint. Once `stop` is set (Ctrl-C, SIGTERM) the run ends
+    at the next env step."""
 
-    def __init__(self, cfg: Config, eval_envs: list, csv_path: str):
+    def __init__(self, cfg: Config, eval_envs: list, state: dict | None = None):
         super().__init__()
-        self.cfg, self.eval_envs, self.csv_path = cfg, eval_envs, csv_path
-        self.rows: list[dict] = []
-        self.next_eval, self.recent, self.eval_time = cfg.eval_interval, [], 0.0
-        self.start = time.perf_counter()
+        self.cfg, self.eval_envs, state = cfg, eval_envs, state or {}
+        self.csv_path, self.model_path, self.state_path = checkpoint_paths(cfg)
+        self.rows: list[dict] = state.get("rows", [])
+        self.next_eval, self.recent = state.get("next_eval", cfg.eval_interval), state.get("recent", [])
+        self.eval_time = state.get("eval_time", 0.0)
+        self.start = time.perf_counter() - state.get("wall_time", 0.0)
+        self.stop, self.unsaved, self.rollout_start = False, False, 0
+
+    def _on_rollout_start(self) -> None:
+        self.rollout_start = self.num_timesteps  # PPO has trained on every env step counted so far
+        if self.unsaved:
+            self.save(self.rollout_start)
 
     def _on_step(self) -> bool:
         for done, info in zip(self.locals["dones"], self.locals["infos"]):
             if done:
-                self.recent.append(bool(info.get("is_success", False)))
+                self.recent = (self.recent + [bool(info.get("is_success", False))])[-50:]
         if self.num_timesteps >= self.next_eval:
             self.log_row()
             while self.next_eval <= self.num_timesteps:
                 self.next_eval += self.cfg.eval_interval
-        return True
+        return not self.stop
 
     def _on_training_end(self) -> None:
-        if not self.rows or self.rows[-1]["env_steps"] != self.num_timesteps:
+        if not self.stop and (not self.rows or self.rows[-1]["env_steps"] != self.num_timesteps):
             self.log_row()
 
     def log_row(self):
@@ -305,14 +330,69 @@ class EvalLog(BaseCallback):
                           "updates": self.model._n_updates * -(-rollout // self.cfg.batch_size),  # minibatch steps
                           "wall_time": round(time.perf_counter() - self.start, 1), "success_rate": round(success, 4),
                           "mean_return": round(ret, 4),
-                          "train_success": round(float(np.mean(self.recent[-50:])), 4) if self.recent else "",
+                          "train_success": round(float(np.mean(self.recent)), 4) if self.recent else "",
                           **loss, "time_eval": round(self.eval_time, 1)})
         write_csv(self.csv_path, self.rows)
+        self.unsaved = True
         print(f"env_steps {self.num_timesteps} success {success:.3f} return {ret:.3f} "
               f"wall {self.rows[-1]['wall_time']}s", flush=True)
 
+    def save(self, env_steps: int) -> None:
+        """model.zip and state.json, atomically, as PPO stands after its last update, which covered env_steps steps
+        (a rollout being collected is dropped: PPO learns from it only once it is whole)."""
+        counted, self.model.num_timesteps = self.model.num_timesteps, env_steps
+        tmp = self.model_path.replace(".zip", f".tmp{os.getpid()}.zip")
+        self.model.save(tmp)
+        os.replace(tmp, self.model_path)
+        self.model.num_timesteps = counted
+        state = dict(format=STATE_FORMAT, config=dataclasses.asdict(self.cfg), env_steps=env_steps, rows=self.rows,
+                     next_eval=self.next_eval, recent=self.recent, eval_time=self.eval_time,
+                     wall_time=time.perf_counter() - self.start)
+        atomic_write_text(json.dumps(state), self.state_path)
+        self.unsaved = False
 
-def train(cfg: Config) -> dict:
+
+# ----------------------------------------------------------------------------------------------
+# Checkpoints: model.zip (SB3's save: weights, optimizer, step counts) beside state.json (the log's state).
+# ----------------------------------------------------------------------------------------------
+STATE_FORMAT = "minizero.baselines/1"
+# What a resumed run may set anew; every other setting must be the run's own (as train.py's RESUME_MAY_CHANGE).
+RESUME_MAY_CHANGE = {"resume", "run_dir", "env_steps", "eval_episodes", "eval_interval", "threads", "device"}
+
+
+def checkpoint_paths(cfg: Config) -> tuple[str, str, str]:
+    return tuple(os.path.join(cfg.run_dir, name) for name in ("progress.csv", "model.zip", "state.json"))
+
+
+def load_state(cfg: Config) -> dict:
+    """--resume: the run's state.json, checked against the command line; clear errors for missing or bad files."""
+    _, model_path, state_path = checkpoint_paths(cfg)
+    for path in (model_path, state_path):
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"--resume: no {path!r}; start without --resume or pass the --run-dir of a "
+                                    f"baselines.py run")
+    try:
+        with open(state_path) as f:
+            state = json.load(f)
+        assert isinstance(state, dict) and state.get("format") == STATE_FORMAT
+    except (ValueError, AssertionError):
+        raise ValueError(f"--resume: {state_path!r} is not a baselines.py state file (corrupt or foreign); "
+                         f"start the run again without --resume") from None
+    if not zipfile.is_zipfile(model_path):
+        raise ValueError(f"--resume: {model_path!r} is not an SB3 model file (corrupt); start again without --resume")
+    now = dataclasses.asdict(cfg)
+    diff = [k for k, v in state["config"].items() if k in now and k not in RESUME_MAY_CHANGE and now[k] != v]
+    if diff:
+        flags = ", ".join(f"--{k.replace('_', '-')} {state['config'][k]!r} (given: {now[k]!r})" for k in diff)
+        raise ValueError(f"--resume: {cfg.run_dir} was trained with other settings: {flags}. Repeat the run's own "
+                         f"flags (only {', '.join(sorted(RESUME_MAY_CHANGE))} may change)")
+    if cfg.env_steps <= state["env_steps"]:
+        raise ValueError(f"--resume: the run already has {state['env_steps']} env steps; pass a larger --env-steps")
+    return state
+
+
+def train(cfg: Config, state: dict | None = None) -> dict:
+    """A PPO run, or its continuation from `state` (load_state's, with --resume)."""
     from minizero.slots import load_checkpoint
 
     device = pick_device(cfg.device)
@@ -322,16 +402,33 @@ def train(cfg: Config) -> dict:
         model_slots, _ = load_checkpoint(cfg.slots_checkpoint, device=str(device))  # frozen; shared by every env
     vec_env = DummyVecEnv([lambda e=e: Monitor(e) for e in make_slot_envs(cfg, cfg.num_envs, model_slots, str(device))])
     eval_envs = make_slot_envs(cfg, min(cfg.eval_episodes, 8), model_slots, str(device))
-    ppo = make_ppo(cfg, vec_env, device)  # seeds python, numpy, torch and the envs
-    csv_path = os.path.join(cfg.run_dir, "progress.csv")
-    log = EvalLog(cfg, eval_envs, csv_path)
-    ppo.learn(total_timesteps=cfg.env_steps, callback=log)
-    tmp = os.path.join(cfg.run_dir, f"model.tmp{os.getpid()}.zip")  # atomic, as every checkpoint here
-    ppo.save(tmp)
-    os.replace(tmp, os.path.join(cfg.run_dir, "model.zip"))
-    last = log.rows[-1]
-    print(f"done: {ppo.num_timesteps} env steps, eval success rate {last['success_rate']:.3f} -> {csv_path}")
-    return {"env_steps": ppo.num_timesteps, "success_rate": last["success_rate"], "csv": csv_path}
+    log = EvalLog(cfg, eval_envs, state)
+    if state is None:
+        os.makedirs(cfg.run_dir, exist_ok=True)
+        ppo = make_ppo(cfg, vec_env, device)  # seeds python, numpy, torch and the envs
+    else:  # SB3's own load; the extractor class is passed again, as the zip's pickle may name __main__
+        ppo = PPO.load(log.model_path, env=vec_env, device=str(device),
+                       custom_objects={"policy_kwargs": policy_kwargs(cfg)})
+        print(f"resumed {log.model_path} at {ppo.num_timesteps} env steps", flush=True)
+
+    def stop(signum, frame):
+        log.stop = True
+        print(f"\n{signal.Signals(signum).name}: stopping at the next env step, then saving", file=sys.stderr, flush=True)
+
+    handlers = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        ppo.learn(total_timesteps=cfg.env_steps - ppo.num_timesteps, callback=log, reset_num_timesteps=state is None)
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    steps = log.rollout_start if log.stop else ppo.num_timesteps
+    log.save(steps)
+    if log.stop:
+        print(f"interrupted: saved {log.model_path} at {steps} env steps; continue with the same flags and --resume",
+              file=sys.stderr)
+    last = log.rows[-1] if log.rows else {"success_rate": float("nan")}
+    print(f"done: {steps} env steps, eval success rate {last['success_rate']:.3f} -> {log.csv_path}")
+    return {"env_steps": steps, "success_rate": last["success_rate"], "csv": log.csv_path, "interrupted": log.stop}
 
 
 def grid_commands(cfg: Config) -> list[str]:
@@ -406,9 +503,10 @@ def main(argv: list[str] | None = None):
         return
     try:
         cfg = validate(cfg)
+        state = load_state(cfg) if cfg.resume else None
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}")
-    train(cfg)
+    train(cfg, state)
 
 
 if __name__ == "__main__":

@@ -1,9 +1,13 @@
-"""baselines.py (OCRL's PPO on frozen slots): a tiny run per env finishes and writes train.py's CSV; the slot
-pooling ignores slot order; the env wrapper hands out slots; the grid parses; bad input is refused clearly."""
+"""baselines.py (OCRL's PPO on frozen slots): a tiny run per env finishes and writes train.py's CSV; `kill` or
+Ctrl-C saves a checkpoint that --resume continues; the slot pooling ignores slot order; the env wrapper hands out
+slots; the grid parses; bad input is refused clearly."""
 import csv
+import json
 import os
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -134,3 +138,58 @@ def test_tiny_oracle_run_needs_no_slots_checkpoint(tmp_path):
     assert (tmp_path / "progress.csv").exists()
     proc = run_baseline(["--env", "Shapes2D", "--slots", "bogus", "--run-dir", str(tmp_path)] + TINY)
     assert proc.returncode != 0 and "--slots 'bogus' is not known" in proc.stderr
+
+
+def read_rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_ctrl_c_or_kill_saves_a_checkpoint_that_resumes(tmp_path, sig):
+    """Started as a background job is (SIGINT ignored, as under `nohup ... &`), either signal stops the run at its
+    next env step and saves PPO as its last update left it: whole rollouts only (2 envs x 16 steps). --resume then
+    goes on from there, keeps the rows logged so far and refuses other settings or a broken state file."""
+    args = ["--env", "Shapes2D", "--slots", "oracle", "--seed", "1", "--run-dir", str(tmp_path)] + TINY
+    proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "minizero", "baselines.py"), "--env-steps", "1000000"]
+                            + args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    deadline = time.time() + 300
+    while not (tmp_path / "state.json").exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.5)  # the first checkpoint (after the first evaluation) shows the loop is running
+    time.sleep(1)
+    proc.send_signal(sig)
+    try:
+        _, err = proc.communicate(timeout=300)
+    except subprocess.TimeoutExpired:
+        proc.kill()  # the signal did not stop it: fail without leaving it running
+        raise
+    assert proc.returncode == 0 and "interrupted: saved" in err, err[-2000:]
+    state = json.load(open(tmp_path / "state.json"))
+    steps, before = state["env_steps"], read_rows(tmp_path / "progress.csv")
+    assert 32 <= steps < 1000000 and steps % 32 == 0
+    assert int(before[-1]["env_steps"]) <= steps + 32  # no row beyond the rollout that was dropped
+
+    proc = run_baseline(args + ["--env-steps", str(steps + 64), "--resume"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"resumed {tmp_path / 'model.zip'} at {steps} env steps" in proc.stdout
+    after = read_rows(tmp_path / "progress.csv")
+    assert after[:len(before)] == before  # the rows logged before the stop are kept as they were
+    got = [int(r["env_steps"]) for r in after]
+    assert got == sorted(set(got)) and got[-1] == steps + 64
+    # PPO's update count went on from the checkpoint's: 2 minibatches per rollout, over all rollouts but the last
+    # (its row is logged at its last step, before PPO learns from it, as in the tiny-run test above)
+    assert int(after[-1]["updates"]) == 2 * ((steps + 64) // 32 - 1)
+    assert json.load(open(tmp_path / "state.json"))["env_steps"] == steps + 64
+    if sig == signal.SIGINT:
+        return  # the refusals once
+    proc = run_baseline(args + ["--env-steps", str(steps + 128), "--resume", "--lr", "0.1"])
+    assert proc.returncode != 0 and "--lr 0.0003 (given: 0.1)" in proc.stderr
+    proc = run_baseline(args + ["--env-steps", str(steps + 64), "--resume"])
+    assert proc.returncode != 0 and "pass a larger --env-steps" in proc.stderr
+    (tmp_path / "state.json").write_text("{not json")
+    proc = run_baseline(args + ["--env-steps", str(steps + 128), "--resume"])
+    assert proc.returncode != 0 and "is not a baselines.py state file" in proc.stderr
+    proc = run_baseline(["--env", "Shapes2D", "--slots", "oracle", "--run-dir", str(tmp_path / "none"), "--resume"]
+                        + TINY)
+    assert proc.returncode != 0 and "no " in proc.stderr and "model.zip" in proc.stderr
