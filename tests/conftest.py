@@ -1,7 +1,9 @@
-"""Fixtures shared by the test files."""
+"""Fixtures and helpers shared by the test files."""
 import os
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -27,3 +29,20 @@ def slots_ckpt(tmp_path_factory):
             made[env] = str(d / "slate.pt")
         return made[env]
     return get
+
+
+def interrupt_when(cmd: list[str], ready: str, sig: int) -> tuple[int, str]:
+    """Start cmd as a background job is started (SIGINT ignored, as under `nohup ... &`), wait until the file
+    `ready` exists (the run is under way), send it `sig` and return (exit code, stderr)."""
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    deadline = time.time() + 300
+    while not os.path.exists(ready) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.5)
+    proc.send_signal(sig)
+    try:
+        _, err = proc.communicate(timeout=300)
+    except subprocess.TimeoutExpired:
+        proc.kill()  # the signal did not stop it: fail without leaving it running
+        raise
+    return proc.returncode, err

@@ -7,11 +7,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
 import torch
+from conftest import interrupt_when
 
 pytest.importorskip("stable_baselines3")
 
@@ -151,20 +151,9 @@ def test_ctrl_c_or_kill_saves_a_checkpoint_that_resumes(tmp_path, sig):
     next env step and saves PPO as its last update left it: whole rollouts only (2 envs x 16 steps). --resume then
     goes on from there, keeps the rows logged so far and refuses other settings or a broken state file."""
     args = ["--env", "Shapes2D", "--slots", "oracle", "--seed", "1", "--run-dir", str(tmp_path)] + TINY
-    proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "minizero", "baselines.py"), "--env-steps", "1000000"]
-                            + args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
-    deadline = time.time() + 300
-    while not (tmp_path / "state.json").exists() and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.5)  # the first checkpoint (after the first evaluation) shows the loop is running
-    time.sleep(1)
-    proc.send_signal(sig)
-    try:
-        _, err = proc.communicate(timeout=300)
-    except subprocess.TimeoutExpired:
-        proc.kill()  # the signal did not stop it: fail without leaving it running
-        raise
-    assert proc.returncode == 0 and "interrupted: saved" in err, err[-2000:]
+    cmd = [sys.executable, os.path.join(ROOT, "minizero", "baselines.py"), "--env-steps", "1000000"] + args
+    code, err = interrupt_when(cmd, str(tmp_path / "state.json"), sig)  # state.json: saved after the first evaluation
+    assert code == 0 and "interrupted: saved" in err, err[-2000:]
     state = json.load(open(tmp_path / "state.json"))
     steps, before = state["env_steps"], read_rows(tmp_path / "progress.csv")
     assert 32 <= steps < 1000000 and steps % 32 == 0

@@ -5,11 +5,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 import torch
 
+from conftest import interrupt_when
 from minizero import selfplay, train
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -77,27 +77,13 @@ def test_resume_continues_counters(tmp_path):
         assert float(rows[-1][f"time_{k}"]) >= float(rows[0][f"time_{k}"])
 
 
-def ignore_sigint():
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_ctrl_c_or_kill_saves_a_checkpoint_that_resumes(tmp_path, sig):
     """Started as a background job is (SIGINT ignored, e.g. `nohup ... &`), Ctrl-C's signal and `kill`'s both save."""
     args = ["--env", "Shapes2D", "--agent", "ez-v2"] + tiny(checkpoint_interval=20)
     cmd = [sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir", str(tmp_path),
            "--env-steps", "100000"] + args
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=ignore_sigint)
-    deadline = time.time() + 300
-    while not os.path.exists(tmp_path / "checkpoint.pt") and proc.poll() is None and time.time() < deadline:
-        time.sleep(1)  # the first periodic checkpoint shows the loop is running
-    proc.send_signal(sig)
-    try:
-        _, err = proc.communicate(timeout=300)
-    except subprocess.TimeoutExpired:
-        proc.kill()  # the signal did not stop it: fail without leaving it running
-        raise
+    _, err = interrupt_when(cmd, str(tmp_path / "checkpoint.pt"), sig)  # the first periodic checkpoint: it runs
     assert "interrupted: saved" in err, err[-2000:]
     c = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]
     assert 20 <= c["env_steps"] < 100000
