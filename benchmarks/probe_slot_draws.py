@@ -2,7 +2,8 @@
 
 Slot Attention with sampled starting slots (slots.py, init "sampled") begins each episode from mu + sigma * N(0, 1);
 with learned ones (BO-QSA, init "learned") from the same K queries every time. This encodes held-out frames of the
-shipped dataset several times, each time from a fresh draw (torch seeds 0, 1, ...), and prints:
+`slots.py evaluate` set (2000 frames, seed 12345; collected in ~15 s if data/frames/ lacks them) several times,
+each time from a fresh draw (torch seeds 0, 1, ...), and prints:
 - FG-ARI against the simulator's masks, per draw;
 - how well two draws' segmentations agree (ARI over all pixels, draw 0 against each other draw);
 - how far a slot moves between two draws (mean L2, slots matched by mask IoU), beside how far it is from the matched
@@ -16,7 +17,8 @@ import itertools
 import numpy as np
 import torch
 
-from minizero.slots import SlotsExtractor, fg_ari
+from minizero.pretrain_slots import load_frames
+from minizero.slots import SlotsExtractor, fg_ari, load_checkpoint
 
 
 def matched_distance(sa, ma, sb, mb) -> float:
@@ -53,12 +55,11 @@ def draws(checkpoint: str, frames: np.ndarray, masks: np.ndarray, n: int = 4) ->
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoint", nargs="?", default="data/slots/ObjectReaching_slate.pt")
-    p.add_argument("--frames", default="data/frames/ObjectReaching_2000_s12345.npz", help="frames and masks (.npz)")
-    p.add_argument("--images", type=int, default=100, help="every 20th frame, this many")
+    p.add_argument("--images", type=int, default=100, help="every 20th held-out frame, this many")
     p.add_argument("--draws", type=int, default=4)
     a = p.parse_args()
     torch.set_num_threads(1)
-    d = np.load(a.frames)
+    d = load_frames(load_checkpoint(a.checkpoint)[1].get("env", "ObjectReaching"), 2000, 12345, "")  # evaluate's
     idx = np.arange(0, len(d["frames"]), 20)[:a.images]
     r = draws(a.checkpoint, d["frames"][idx], d["masks"][idx], a.draws)
     print(f"{a.checkpoint}: {len(idx)} images, {a.draws} draws of the starting slots")

@@ -13,9 +13,9 @@ the previous step within an episode (§4.1). Defaults are OCRL's (configs/sb3/pp
 sb3_acnet/mlp.yaml): 4 envs x 512 steps per rollout (2048 / num_envs), batch 32, lr 3e-4, ent 0, clip 0.2,
 d_model 128, 8 heads, 1 post-LN layer, shared MLP 64-64 ReLU, heads 64 tanh, no orthogonal init.
 
-Checkpoints: model.zip and state.json after every evaluation, at the end, and on Ctrl-C or `kill` (SIGTERM),
-which stop the run at its next env step. Each holds PPO as it was after its last finished update: a rollout
-still being collected is dropped, and its env steps are not counted.
+Checkpoints: model.zip and state.json at the first rollout start after each evaluation, at the end, and on Ctrl-C
+or `kill` (SIGTERM), which stop the run at its next env step. Each holds PPO as it was after its last finished
+update: a rollout still being collected is dropped, and its env steps are not counted.
 
 Evaluation is train.py's: success rate and mean return over 30 episodes with the same episode seeds
 (10_000 + episode) every time, logged against env steps to <run_dir>/progress.csv in train.py's columns,

@@ -273,8 +273,10 @@ def test_trace_reaching_outcomes_agree_with_the_touch_rule():
 def test_slot_draws_move_sampled_slots_only_and_matching_ignores_slot_order():
     import probe_slot_draws
 
-    d = np.load(os.path.join(ROOT, "data", "frames", "ObjectReaching_2000_s12345.npz"))
-    frames, masks = d["frames"][:200:40], d["masks"][:200:40]
+    from minizero.envs import collect_frames
+
+    d = collect_frames("ObjectReaching", 5, seed=12345, progress=False)
+    frames, masks = d["frames"], d["masks"]
     sampled = probe_slot_draws.draws(os.path.join(ROOT, "data", "slots", "ObjectReaching_slate.pt"), frames, masks, 2)
     learned = probe_slot_draws.draws(os.path.join(ROOT, "data", "slots", "ObjectReaching_slate_boqsa.pt"), frames,
                                      masks, 2)
