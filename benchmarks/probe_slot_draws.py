@@ -36,8 +36,9 @@ def matched_distance(sa, ma, sb, mb) -> float:
 
 
 @torch.no_grad()
-def draws(checkpoint: str, frames: np.ndarray, masks: np.ndarray, n: int = 4) -> dict:
-    ex = SlotsExtractor.from_checkpoint(checkpoint, "cpu")
+def draws(model: torch.nn.Module, frames: np.ndarray, masks: np.ndarray, n: int = 4) -> dict:
+    """The printed numbers for a slot model (slots.load_checkpoint's) on frames uint8 [B, H, W, 3], masks [B, H, W]."""
+    ex = SlotsExtractor(model, "cpu")
     runs = []
     for seed in range(n):
         torch.manual_seed(seed)
@@ -59,9 +60,10 @@ def main():
     p.add_argument("--draws", type=int, default=4)
     a = p.parse_args()
     torch.set_num_threads(1)
-    d = load_frames(load_checkpoint(a.checkpoint)[1].get("env", "ObjectReaching"), 2000, 12345, "")  # evaluate's
+    model, meta = load_checkpoint(a.checkpoint)
+    d = load_frames(meta.get("env", "ObjectReaching"), 2000, 12345, "")  # evaluate's held-out frames
     idx = np.arange(0, len(d["frames"]), 20)[:a.images]
-    r = draws(a.checkpoint, d["frames"][idx], d["masks"][idx], a.draws)
+    r = draws(model, d["frames"][idx], d["masks"][idx], a.draws)
     print(f"{a.checkpoint}: {len(idx)} images, {a.draws} draws of the starting slots")
     print("FG-ARI per draw: " + ", ".join(f"{x:.3f}" for x in r["fg_ari"]))
     print("draw 0 against the others, segmentation ARI: " + ", ".join(f"{x:.3f}" for x in r["agreement"]))

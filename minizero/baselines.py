@@ -56,7 +56,7 @@ import torch.nn as nn
 from minizero.common import atomic_write_text, configure_cpu, pick_device
 from minizero.selfplay import ORACLE_OBJECTS, oracle_slots
 # the same slots, env options and CSV format as ObjectZero's runs
-from minizero.train import SHIPPED_SLOTS, make_envs, write_csv
+from minizero.train import SHIPPED_SLOTS, check_resume_config, make_envs, write_csv
 
 try:
     from stable_baselines3 import PPO
@@ -380,12 +380,7 @@ def load_state(cfg: Config) -> dict:
                          f"start the run again without --resume") from None
     if not zipfile.is_zipfile(model_path):
         raise ValueError(f"--resume: {model_path!r} is not an SB3 model file (corrupt); start again without --resume")
-    now = dataclasses.asdict(cfg)
-    diff = [k for k, v in state["config"].items() if k in now and k not in RESUME_MAY_CHANGE and now[k] != v]
-    if diff:
-        flags = ", ".join(f"--{k.replace('_', '-')} {state['config'][k]!r} (given: {now[k]!r})" for k in diff)
-        raise ValueError(f"--resume: {cfg.run_dir} was trained with other settings: {flags}. Repeat the run's own "
-                         f"flags (only {', '.join(sorted(RESUME_MAY_CHANGE))} may change)")
+    check_resume_config(cfg, state["config"], RESUME_MAY_CHANGE)
     if cfg.env_steps <= state["env_steps"]:
         raise ValueError(f"--resume: the run already has {state['env_steps']} env steps; pass a larger --env-steps")
     return state

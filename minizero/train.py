@@ -412,14 +412,15 @@ RESUME_MAY_CHANGE = {"resume", "run_dir", "env_steps", "eval_only", "eval_noise"
                      "checkpoint_interval", "threads", "device"}
 
 
-def check_resume_config(cfg: Config, saved: dict):
-    """--resume takes its settings from the command line: refuse one that differs from the run's own."""
+def check_resume_config(cfg, saved: dict, may_change: set = RESUME_MAY_CHANGE):
+    """--resume takes its settings from the command line: refuse one that differs from the run's own (saved, a
+    config dict). cfg is a dataclass config (this Config, or baselines.py's)."""
     now = dataclasses.asdict(cfg)
-    diff = [k for k, v in saved.items() if k in now and k not in RESUME_MAY_CHANGE and now[k] != v]
+    diff = [k for k, v in saved.items() if k in now and k not in may_change and now[k] != v]
     if diff:
         flags = ", ".join(f"--{k.replace('_', '-')} {saved[k]!r} (given: {now[k]!r})" for k in diff)
         raise ValueError(f"--resume: {cfg.run_dir} was trained with other settings: {flags}. Repeat the run's own "
-                         f"flags (only {', '.join(sorted(RESUME_MAY_CHANGE))} may change)")
+                         f"flags (only {', '.join(sorted(may_change))} may change)")
 
 
 def train(cfg: Config) -> dict:

@@ -151,14 +151,18 @@ def test_greedy_planners_take_a_touch_of_the_target_and_the_safe_one_avoids_dist
     env.close()
 
 
-@pytest.fixture(scope="module")
-def tiny_reaching_checkpoint(tmp_path_factory):
-    d = tmp_path_factory.mktemp("or")
-    args = [a if a != "Shapes2D" else "ObjectReaching" for a in TINY]
+def tiny_reaching_run(d, slots: list[str]) -> str:
+    """The TINY train.py run on ObjectReaching with these --slots flags, in folder d; its checkpoint's path."""
+    args = [a if a != "Shapes2D" else "ObjectReaching" for a in TINY if a not in ("--slots", "oracle")] + slots
     proc = subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir", str(d)] + args,
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    return d / "checkpoint.pt"
+    return str(d / "checkpoint.pt")
+
+
+@pytest.fixture(scope="module")
+def tiny_reaching_checkpoint(tmp_path_factory):
+    return tiny_reaching_run(tmp_path_factory.mktemp("or"), ["--slots", "oracle"])
 
 
 def test_probe_reaching_scores_an_oracle_run_and_refuses_other_runs(tiny_checkpoint, tiny_reaching_checkpoint):
@@ -235,12 +239,7 @@ def test_trace_reaching_counts_every_episode_once_and_refuses_other_runs(tiny_ch
 @pytest.fixture(scope="module")
 def tiny_slate_reaching_checkpoint(tmp_path_factory):
     """A tiny ObjectReaching run on the shipped SLATE slots, whose first slots per episode are random draws."""
-    d = tmp_path_factory.mktemp("or_slate")
-    args = [a if a != "Shapes2D" else "ObjectReaching" for a in TINY if a not in ("--slots", "oracle")]
-    proc = subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir", str(d)] + args,
-                          cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return str(d / "checkpoint.pt")
+    return tiny_reaching_run(tmp_path_factory.mktemp("or_slate"), [])
 
 
 def test_trace_reaching_of_slate_slots_repeats_for_a_seed_and_moves_with_it(tiny_slate_reaching_checkpoint):
@@ -277,9 +276,11 @@ def test_slot_draws_move_sampled_slots_only_and_matching_ignores_slot_order():
 
     d = collect_frames("ObjectReaching", 5, seed=12345, progress=False)
     frames, masks = d["frames"], d["masks"]
-    sampled = probe_slot_draws.draws(os.path.join(ROOT, "data", "slots", "ObjectReaching_slate.pt"), frames, masks, 2)
-    learned = probe_slot_draws.draws(os.path.join(ROOT, "data", "slots", "ObjectReaching_slate_boqsa.pt"), frames,
-                                     masks, 2)
+    from minizero.slots import load_checkpoint
+
+    sampled, learned = (probe_slot_draws.draws(load_checkpoint(os.path.join(ROOT, "data", "slots", name))[0],
+                                               frames, masks, 2)
+                        for name in ("ObjectReaching_slate.pt", "ObjectReaching_slate_boqsa.pt"))
     assert sampled["draw_distance"][0] > 0.1 and sampled["agreement"][0] < 1.0
     assert learned["draw_distance"][0] == 0.0 and learned["agreement"][0] == pytest.approx(1.0)
     assert 0 < sampled["image_distance"] and len(sampled["fg_ari"]) == 2
