@@ -10,7 +10,7 @@ touches a distractor", already plays well. Part 1 measures that ceiling with the
   policy that needs only the target's position, no touch detection);
 - greedy: a candidate that touches the target if there is one, else the first candidate;
 - greedy-safe: the same, else a candidate that touches nothing.
-Part 2 asks the same of a train.py checkpoint (--slots oracle): for the same kind of candidates it prints the
+Part 2 asks the same of a train.py checkpoint (--slots oracle, state or state-pose; one frame): for the same kind of candidates it prints the
 model's predicted reward, value of the predicted next state and Q = r + discount * V, per true outcome (target,
 distractor, nothing), how well Q ranks them (AUC), how many units of each head are ever active over replay states
 (the heads sum ReLU units over slots), and the return of "greedy on the model's Q".
@@ -44,7 +44,7 @@ import numpy as np
 import torch
 
 from minizero.envs import make_env
-from minizero.selfplay import ORACLE_OBJECTS, oracle_slots
+from minizero.selfplay import ORACLE_OBJECTS, Observer, oracle_slots
 from minizero.train import load_checkpoint
 from minizero.worldmodel import load_net
 
@@ -115,16 +115,17 @@ def alive_units(net, path: str, n: int = 512) -> dict:
 @torch.no_grad()
 def probe_model(path: str, episodes: int, m: int):
     net, cfg, counters = load_net(path)
-    if cfg.env != "ObjectReaching" or cfg.slots != "oracle":
-        raise SystemExit(f"{path}: this probe reads oracle slots, so it needs an ObjectReaching --slots oracle run")
+    if cfg.env != "ObjectReaching" or cfg.slots not in ("oracle", "state", "state-pose"):
+        raise SystemExit(f"{path}: this probe reads the simulator's slots, so it needs an ObjectReaching run with "
+                         f"--slots oracle, state or state-pose")
     if cfg.frame_stack != 1:
-        raise SystemExit(f"{path}: this probe shows the net one frame of oracle slots; the run stacks "
-                         f"--frame-stack {cfg.frame_stack}")
+        raise SystemExit(f"{path}: this probe shows the net one frame; the run stacks --frame-stack {cfg.frame_stack}")
     net.eval()
+    observer = Observer(cfg, torch.device("cpu"))  # one frame of these kinds keeps no state between steps
     rng, stats = np.random.default_rng(0), {k: [] for k in ("label", "r", "v", "q")}
 
     def choose(env, obs, info):  # greedy on the model's Q over m uniform candidates; logs the truth beside it
-        x = oracle_slots(obs[None], info["segmentation"][None], ORACLE_OBJECTS["ObjectReaching"])
+        x = observer(obs[None], np.asarray(info[observer.info_key])[None])
         cands = torch.tensor(rng.uniform(-1, 1, (m, 3)), dtype=torch.float32)
         root = net.initial_inference(x)
         out = net.recurrent_inference(root.state.expand(m, *root.state.shape[1:]), cands)
@@ -287,7 +288,7 @@ def fit_reward_head(data: dict, key: str, share: float = 1.0, steps: int = 6000,
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("checkpoints", nargs="*", help="train.py checkpoints (ObjectReaching, --slots oracle)")
+    p.add_argument("checkpoints", nargs="*", help="train.py checkpoints (ObjectReaching, --slots oracle, state or state-pose)")
     p.add_argument("--planners", action="store_true", help="part 1: the true-simulator planners")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--candidates", type=int, default=16, help="uniform candidate actions per step")

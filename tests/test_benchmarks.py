@@ -165,12 +165,15 @@ def tiny_reaching_checkpoint(tmp_path_factory):
     return tiny_reaching_run(tmp_path_factory.mktemp("or"), ["--slots", "oracle"])
 
 
-def test_probe_reaching_scores_an_oracle_run_and_refuses_other_runs(tiny_checkpoint, tiny_reaching_checkpoint):
-    proc = run("probe_reaching.py", str(tiny_reaching_checkpoint), "--episodes", "1", "--candidates", "4")
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "greedy on the model's Q" in proc.stdout and proc.stdout.count("candidates: r_hat") == 3
+def test_probe_reaching_scores_oracle_and_state_runs_and_refuses_other_runs(tiny_checkpoint, tiny_reaching_checkpoint,
+                                                                            tmp_path):
+    state_run = tiny_reaching_run(tmp_path, ["--slots", "state"])
+    for ckpt in (tiny_reaching_checkpoint, state_run):
+        proc = run("probe_reaching.py", str(ckpt), "--episodes", "1", "--candidates", "4")
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert "greedy on the model's Q" in proc.stdout and proc.stdout.count("candidates: r_hat") == 3
     proc = run("probe_reaching.py", str(tiny_checkpoint), "--episodes", "1")
-    assert proc.returncode != 0 and "ObjectReaching --slots oracle" in proc.stderr
+    assert proc.returncode != 0 and "ObjectReaching run with --slots oracle, state or state-pose" in proc.stderr
 
 
 def test_touch_information_states_hold_both_classes():
