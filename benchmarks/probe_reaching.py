@@ -10,10 +10,10 @@ touches a distractor", already plays well. Part 1 measures that ceiling with the
   policy that needs only the target's position, no touch detection);
 - greedy: a candidate that touches the target if there is one, else the first candidate;
 - greedy-safe: the same, else a candidate that touches nothing.
-Part 2 asks the same of a train.py checkpoint (--slots oracle, state or state-pose; one frame): for the same kind of candidates it prints the
-model's predicted reward, value of the predicted next state and Q = r + discount * V, per true outcome (target,
-distractor, nothing), how well Q ranks them (AUC), how many units of each head are ever active over replay states
-(the heads sum ReLU units over slots), and the return of "greedy on the model's Q".
+Part 2 asks the same of a train.py checkpoint (--slots oracle, state or state-pose; one frame): for the same kind
+of candidates it prints the model's predicted reward, value of the predicted next state and Q = r + discount * V,
+per true outcome (target, distractor, nothing), how well Q ranks them (AUC), how many units of each head are ever
+active over replay states (the heads sum ReLU units over slots), and the return of "greedy on the model's Q".
 Part 3 (--touch-info N) asks whether the oracle slots hold the answer at all: N states with the fingertip put (by
 inverse kinematics) at random points within 5 cm of the target cube's centre, labelled touching or not; a 2-layer
 MLP fitted on 3/4 of them separates the rest by held-out AUC.
@@ -288,7 +288,8 @@ def fit_reward_head(data: dict, key: str, share: float = 1.0, steps: int = 6000,
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("checkpoints", nargs="*", help="train.py checkpoints (ObjectReaching, --slots oracle, state or state-pose)")
+    p.add_argument("checkpoints", nargs="*",
+                   help="train.py checkpoints (ObjectReaching; --slots oracle, state or state-pose)")
     p.add_argument("--planners", action="store_true", help="part 1: the true-simulator planners")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--candidates", type=int, default=16, help="uniform candidate actions per step")
