@@ -112,6 +112,10 @@ class Config:
     """Prioritised replay exponent."""
     priority_beta: float = 0.4
     """Importance-weight exponent (weights clipped to [0.1, 1])."""
+    priority_reward: float = 0.0
+    """A sample's priority is |v - z| at its first step plus this times its unroll's largest reward error
+    |r_hat_k - r_k|; 0 = EZ-V2's value error alone. Object Reaching pays on a few steps per episode, and a run whose
+    reward head never learned which cube pays failed (data/results/README.md, session 18)."""
     value_max: float = 299.0
     """Value support: 51 bins over h(-value_max)..h(value_max) (EZ-V2 DMC: 299)."""
     zero_init_heads: bool = True
@@ -220,6 +224,8 @@ def validate(cfg: Config) -> Config:
         raise ValueError("--stack-dynamics newest needs --agent objectzero (the EZ-V2 latent is not split by frame)")
     if cfg.head_width < 0:
         raise ValueError(f"--head-width must be >= 0 (0 = the slot size), got {cfg.head_width}")
+    if cfg.priority_reward < 0:
+        raise ValueError(f"--priority-reward must be >= 0 (0 = value error alone), got {cfg.priority_reward}")
     if not cfg.reward_from:
         cfg.reward_from = "transition" if cfg.env == "Shapes2D" and cfg.agent == "objectzero" else "next"
     if cfg.reward_from not in ("next", "transition"):
@@ -316,12 +322,15 @@ def unroll_loss(net, replay: targets.Replay, idx, weights, tg: dict, cfg: Config
     out = net.initial_inference(D["obs"][idx].to(device))
     state = out.state
     terms = {k: torch.zeros(len(idx), device=device) for k in ("value", "reward", "policy", "consistency", "entropy")}
+    reward_error = torch.zeros(len(idx), device=device)  # the unroll's largest |r_hat - r|, for the priority
     for k in range(U + 1):
         if k > 0:
             out = net.recurrent_inference(scale_grad(state, 0.5), D["action"][rows[:, k - 1]].to(device))
             state = out.state
-            r_target = gnn.scalar_to_support(D["reward"][rows[:, k - 1]].to(device), c.reward_support)
+            r = D["reward"][rows[:, k - 1]].to(device)
+            r_target = gnn.scalar_to_support(r, c.reward_support)
             terms["reward"] += -(r_target * F.log_softmax(out.reward_logits, -1)).sum(-1) * m_state[:, k]
+            reward_error = torch.maximum(reward_error, (out.reward.detach() - r).abs() * m_state[:, k])
             with torch.no_grad():  # encoder slots (frozen) or the online encoder, stop-gradient (SimSiam)
                 next_state = net.represent(D["obs"][rows[:, k]].to(device))
             terms["consistency"] += net.consistency_loss(state, next_state) * m_state[:, k]
@@ -341,7 +350,7 @@ def unroll_loss(net, replay: targets.Replay, idx, weights, tg: dict, cfg: Config
     per_sample = sum(w[k] * t for k, t in terms.items()) / (U + 1)
     total = (weights.to(device) * per_sample).mean()
     means = {k: t.mean() for k, t in terms.items()}
-    return total, means, priority
+    return total, means, priority + cfg.priority_reward * reward_error
 
 
 def check_finite(total, means, update: int, ckpt: str):
