@@ -13,7 +13,9 @@ touches a distractor", already plays well. Part 1 measures that ceiling with the
 Part 2 asks the same of a train.py checkpoint (--slots oracle, state or state-pose; one frame): for the same kind
 of candidates it prints the model's predicted reward, value of the predicted next state and Q = r + discount * V,
 per true outcome (target, distractor, nothing), how well Q ranks them (AUC), how many units of each head are ever
-active over replay states (the heads sum ReLU units over slots), and the return of "greedy on the model's Q".
+active over replay states (the heads sum ReLU units over slots), the return of "greedy on the model's Q", and what
+self-play stored: how many episodes, how long, how many ended by a touch, how many steps paid, and the model's
+predictions for its stored touches of the target, of a distractor and for other steps (fit on replay vs fresh).
 Part 3 (--touch-info N) asks whether the oracle slots hold the answer at all: N states with the fingertip put (by
 inverse kinematics) at random points within 5 cm of the target cube's centre, labelled touching or not; a 2-layer
 MLP fitted on 3/4 of them separates the rest by held-out AUC.
@@ -97,6 +99,40 @@ def auc(pos: torch.Tensor, neg: torch.Tensor) -> float:
     return float((d > 0).float().mean() + 0.5 * (d == 0).float().mean())
 
 
+def replay_episodes(R: dict) -> dict:
+    """What self-play stored: episodes, their mean length in steps, the share that ended by a touch (termination,
+    not the time limit) and the transitions that paid. R: a train.py checkpoint's replay state."""
+    n, end = R["size"], R["episode_end"][:R["size"]]
+    ends = torch.unique(end)  # each episode's final row, in order
+    lengths = ends - torch.cat([torch.tensor([-1]), ends[:-1]]) - 1
+    return {"episodes": len(ends), "mean_length": lengths.float().mean().item(),
+            "ended_by_touch": R["terminated"][ends].float().mean().item(), "rewarded": int((R["reward"][:n] > 0).sum())}
+
+
+@torch.no_grad()
+def replay_fit(net, R: dict, discount: float, n_mid: int = 2000) -> dict:
+    """What the model predicts for the steps self-play stored, beside part 2's fresh episodes: mean V(s), r_hat,
+    V(s') and Q = r_hat + discount * V(s') of the stored action, for episodes' last steps that touched the target or
+    a distractor and for up to n_mid other steps. A head that scores its stored touches well but fresh ones badly
+    has memorised a few examples rather than learned which cube pays."""
+    n, end = R["size"], R["episode_end"][:R["size"]]
+    rows = torch.arange(n)
+    rows = rows[rows < end]  # rows that took an action
+    last = rows[rows == end[rows] - 1]
+    mid = rows[rows < end[rows] - 1]
+    groups = {"target": last[R["reward"][last] > 0], "distractor": last[(R["reward"][last] <= 0) & R["terminated"][last]],
+              "other": mid[torch.randperm(len(mid), generator=torch.Generator().manual_seed(0))[:n_mid]]}
+    out = {}
+    for name, r in groups.items():
+        if not len(r):
+            continue
+        root = net.initial_inference(R["obs"][r])
+        nxt = net.recurrent_inference(root.state, R["action"][r])
+        out[name] = {"n": len(r), "v": root.value.mean().item(), "r": nxt.reward.mean().item(),
+                     "v_next": nxt.value.mean().item(), "q": (nxt.reward + discount * nxt.value).mean().item()}
+    return out
+
+
 @torch.no_grad()
 def alive_units(net, path: str, n: int = 512) -> dict:
     """Head units (the ReLU'd node outputs summed over slots) active on at least one of n replay states."""
@@ -139,6 +175,13 @@ def probe_model(path: str, episodes: int, m: int):
     lab = s["label"]
     print(f"{path} ({counters['env_steps']} env steps, {counters['updates']} updates): greedy on the model's Q "
           f"succeeds {result['success']:.2f}; head units ever active {alive_units(net, path)}")
+    R = load_checkpoint(path)["replay"]
+    e = replay_episodes(R)
+    print(f"  self-play's replay: {e['episodes']} episodes, {e['mean_length']:.1f} steps each on average, "
+          f"{e['ended_by_touch']:.2f} of them ended by a touch, {e['rewarded']} transitions paid")
+    for name, f in replay_fit(net, R, cfg.discount).items():
+        print(f"  its stored {'last steps that touched the ' + name if name != 'other' else 'other steps':36s} "
+              f"{f['n']:6d}: r_hat {f['r']:+.3f}  V(s) {f['v']:+.3f}  V(s' model) {f['v_next']:+.3f}  Q {f['q']:+.3f}")
     for i, name in enumerate(OUTCOMES):
         sel = lab == i
         print(f"  touches {name:10s} {int(sel.sum()):6d} candidates: r_hat {s['r'][sel].mean():+.3f}  "

@@ -4,6 +4,7 @@ import importlib.util
 import os
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -172,8 +173,33 @@ def test_probe_reaching_scores_oracle_and_state_runs_and_refuses_other_runs(tiny
         proc = run("probe_reaching.py", str(ckpt), "--episodes", "1", "--candidates", "4")
         assert proc.returncode == 0, proc.stderr[-2000:]
         assert "greedy on the model's Q" in proc.stdout and proc.stdout.count("candidates: r_hat") == 3
+        assert "self-play's replay:" in proc.stdout and "its stored other steps" in proc.stdout
     proc = run("probe_reaching.py", str(tiny_checkpoint), "--episodes", "1")
     assert proc.returncode != 0 and "ObjectReaching run with --slots oracle, state or state-pose" in proc.stderr
+
+
+def test_replay_episodes_counts_what_self_play_stored():
+    from minizero.targets import Replay
+    rb = Replay((2,), torch.float32, (), torch.long, 3, (0,))
+    for T, term, paid in ((3, True, 1.0), (5, False, 0.0), (1, True, 0.0)):  # target, time limit, distractor
+        rb.add_episode({"obs": [torch.zeros(2)] * (T + 1), "action": [torch.tensor(1)] * T,
+                        "reward": [0.0] * (T - 1) + [paid], "policy": [torch.ones(3) / 3] * T,
+                        "candidates": [torch.zeros(0)] * T, "root_value": [0.0] * T}, term)
+    e = probe_reaching.replay_episodes(rb.state_dict())
+    assert e == {"episodes": 3, "mean_length": 3.0, "ended_by_touch": pytest.approx(2 / 3), "rewarded": 1}
+
+    class RowNet:  # V(s) = the stored row's number, r_hat = 0; just enough to see which rows land in which group
+        def initial_inference(self, obs):
+            return SimpleNamespace(value=obs[:, 0], state=obs)
+
+        def recurrent_inference(self, state, action):
+            return SimpleNamespace(value=torch.zeros(len(state)), reward=torch.zeros(len(state)))
+
+    rb.data["obs"][:rb.size, 0] = torch.arange(rb.size, dtype=torch.float32)
+    fit = probe_reaching.replay_fit(RowNet(), rb.state_dict(), 0.99)
+    # rows 0-2 + final 3 (target, paid on row 2); 4-8 + final 9 (time limit); 10 + final 11 (distractor)
+    assert {k: (g["n"], g["v"]) for k, g in fit.items()} == {"target": (1, 2.0), "distractor": (1, 10.0),
+                                                             "other": (6, pytest.approx((0 + 1 + 4 + 5 + 6 + 7) / 6))}
 
 
 def test_touch_information_states_hold_both_classes():
