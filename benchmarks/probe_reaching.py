@@ -179,8 +179,10 @@ def probe_model(path: str, episodes: int, m: int):
     e = replay_episodes(R)
     print(f"  self-play's replay: {e['episodes']} episodes, {e['mean_length']:.1f} steps each on average, "
           f"{e['ended_by_touch']:.2f} of them ended by a touch, {e['rewarded']} transitions paid")
+    label = {"target": "last steps that touched the target", "distractor": "last steps that touched a distractor",
+             "other": "other steps"}
     for name, f in replay_fit(net, R, cfg.discount).items():
-        print(f"  its stored {'last steps that touched the ' + name if name != 'other' else 'other steps':36s} "
+        print(f"  its stored {label[name]:36s} "
               f"{f['n']:6d}: r_hat {f['r']:+.3f}  V(s) {f['v']:+.3f}  V(s' model) {f['v_next']:+.3f}  Q {f['q']:+.3f}")
     for i, name in enumerate(OUTCOMES):
         sel = lab == i
