@@ -99,14 +99,24 @@ def auc(pos: torch.Tensor, neg: torch.Tensor) -> float:
     return float((d > 0).float().mean() + 0.5 * (d == 0).float().mean())
 
 
-def replay_episodes(R: dict) -> dict:
+def replay_episodes(R: dict, num_unroll: int = 5, alpha: float = 0.6) -> dict:
     """What self-play stored: episodes, their mean length in steps, the share that ended by a touch (termination,
-    not the time limit) and the transitions that paid. R: a train.py checkpoint's replay state."""
+    not the time limit), the transitions that paid, and the unrolls that contain a paid step: their share of the
+    rows an unroll can start from and of the sampling mass (priority ** alpha). R: a train.py checkpoint's replay."""
     n, end = R["size"], R["episode_end"][:R["size"]]
     ends = torch.unique(end)  # each episode's final row, in order
     lengths = ends - torch.cat([torch.tensor([-1]), ends[:-1]]) - 1
+    paid = R["reward"][:n] > 0
+    rows = torch.arange(n)
+    starts = rows[rows < end]  # rows that took an action: an unroll can start there
+    covers = torch.zeros(len(starts), dtype=torch.bool)
+    for k in range(num_unroll):  # the unroll from row i learns the rewards of rows i .. i + num_unroll - 1
+        j = starts + k
+        covers |= (j < end[starts]) & paid[j.clamp(max=n - 1)]
+    mass = R["priority"][starts].clamp_min(0) ** alpha
     return {"episodes": len(ends), "mean_length": lengths.float().mean().item(),
-            "ended_by_touch": R["terminated"][ends].float().mean().item(), "rewarded": int((R["reward"][:n] > 0).sum())}
+            "ended_by_touch": R["terminated"][ends].float().mean().item(), "rewarded": int(paid.sum()),
+            "paid_unrolls": covers.float().mean().item(), "paid_mass": (mass[covers].sum() / mass.sum()).item()}
 
 
 @torch.no_grad()
@@ -176,9 +186,10 @@ def probe_model(path: str, episodes: int, m: int):
     print(f"{path} ({counters['env_steps']} env steps, {counters['updates']} updates): greedy on the model's Q "
           f"succeeds {result['success']:.2f}; head units ever active {alive_units(net, path)}")
     R = load_checkpoint(path)["replay"]
-    e = replay_episodes(R)
+    e = replay_episodes(R, cfg.num_unroll, cfg.priority_alpha)
     print(f"  self-play's replay: {e['episodes']} episodes, {e['mean_length']:.1f} steps each on average, "
-          f"{e['ended_by_touch']:.2f} of them ended by a touch, {e['rewarded']} transitions paid")
+          f"{e['ended_by_touch']:.2f} of them ended by a touch, {e['rewarded']} transitions paid; unrolls with a paid "
+          f"step: {e['paid_unrolls']:.4f} of the rows, {e['paid_mass']:.4f} of the sampling mass")
     label = {"target": "last steps that touched the target", "distractor": "last steps that touched a distractor",
              "other": "other steps"}
     for name, f in replay_fit(net, R, cfg.discount).items():

@@ -185,8 +185,11 @@ def test_replay_episodes_counts_what_self_play_stored():
         rb.add_episode({"obs": [torch.zeros(2)] * (T + 1), "action": [torch.tensor(1)] * T,
                         "reward": [0.0] * (T - 1) + [paid], "policy": [torch.ones(3) / 3] * T,
                         "candidates": [torch.zeros(0)] * T, "root_value": [0.0] * T}, term)
-    e = probe_reaching.replay_episodes(rb.state_dict())
-    assert e == {"episodes": 3, "mean_length": 3.0, "ended_by_touch": pytest.approx(2 / 3), "rewarded": 1}
+    rb.data["priority"][0] = 4.0  # the others start at 1 (new data comes in at the top priority)
+    e = probe_reaching.replay_episodes(rb.state_dict(), num_unroll=5, alpha=0.5)
+    # 9 rows start an unroll; those from rows 0-2 reach the paid row 2; mass (4 ** 0.5 + 1 + 1) / (2 + 8)
+    assert e == {"episodes": 3, "mean_length": 3.0, "ended_by_touch": pytest.approx(2 / 3), "rewarded": 1,
+                 "paid_unrolls": pytest.approx(3 / 9), "paid_mass": pytest.approx(0.4)}
 
     class RowNet:  # V(s) = the stored row's number, r_hat = 0; just enough to see which rows land in which group
         def initial_inference(self, obs):
