@@ -130,7 +130,8 @@ def replay_fit(net, R: dict, discount: float, n_mid: int = 2000) -> dict:
     rows = rows[rows < end]  # rows that took an action
     last = rows[rows == end[rows] - 1]
     mid = rows[rows < end[rows] - 1]
-    groups = {"target": last[R["reward"][last] > 0], "distractor": last[(R["reward"][last] <= 0) & R["terminated"][last]],
+    paid, touched = R["reward"][last] > 0, R["terminated"][last]  # terminated: the episode ended by a touch
+    groups = {"target": last[paid], "distractor": last[touched & ~paid],
               "other": mid[torch.randperm(len(mid), generator=torch.Generator().manual_seed(0))[:n_mid]]}
     out = {}
     for name, r in groups.items():
