@@ -15,7 +15,8 @@ of candidates it prints the model's predicted reward, value of the predicted nex
 per true outcome (target, distractor, nothing), how well Q ranks them (AUC), how many units of each head are ever
 active over replay states (the heads sum ReLU units over slots), the return of "greedy on the model's Q", and what
 self-play stored: how many episodes, how long, how many ended by a touch, how many steps paid, and the model's
-predictions for its stored touches of the target, of a distractor and for other steps (fit on replay vs fresh).
+predictions for its stored touches of the target, of a distractor and for other steps (fit on replay vs fresh);
+--replay prints only those replay lines, for any ObjectReaching run (SLATE slots and EZ-V2's pixels too).
 Part 3 (--touch-info N) asks whether the oracle slots hold the answer at all: N states with the fingertip put (by
 inverse kinematics) at random points within 5 cm of the target cube's centre, labelled touching or not; a 2-layer
 MLP fitted on 3/4 of them separates the rest by held-out AUC.
@@ -33,6 +34,7 @@ velocities (one frame or two). --cache keeps the dataset.
 
     python benchmarks/probe_reaching.py --planners --episodes 100
     python benchmarks/probe_reaching.py runs/OR_x/checkpoint.pt --episodes 30
+    python benchmarks/probe_reaching.py runs/OR_x/checkpoint.pt --replay
     python benchmarks/probe_reaching.py --touch-info 8000
     python benchmarks/probe_reaching.py --settle 200 --reward-info 4000
     python benchmarks/probe_reaching.py --reward-info 4000 --cache scratch/reward_info_4000.pt --inputs slate state
@@ -144,6 +146,21 @@ def replay_fit(net, R: dict, discount: float, n_mid: int = 2000) -> dict:
     return out
 
 
+def print_replay(net, cfg, path: str):
+    """The replay lines of part 2 (replay_episodes, replay_fit); --replay prints them for any ObjectReaching run."""
+    R = load_checkpoint(path)["replay"]
+    e = replay_episodes(R, cfg.num_unroll, cfg.priority_alpha)
+    print(f"  self-play's replay: {e['episodes']} episodes, {e['mean_length']:.1f} steps each on average, "
+          f"{e['ended_by_touch']:.2f} of them ended by a touch, {e['rewarded']} transitions paid; unrolls with a paid "
+          f"step: {e['paid_unrolls']:.4f} of the rows, {e['paid_mass']:.4f} of the sampling mass")
+    label = {"target": "last steps that touched the target", "distractor": "last steps that touched a distractor",
+             "other": "other steps"}
+    net.eval()
+    for name, f in replay_fit(net, R, cfg.discount).items():
+        print(f"  its stored {label[name]:36s} "
+              f"{f['n']:6d}: r_hat {f['r']:+.3f}  V(s) {f['v']:+.3f}  V(s' model) {f['v_next']:+.3f}  Q {f['q']:+.3f}")
+
+
 @torch.no_grad()
 def alive_units(net, path: str, n: int = 512) -> dict:
     """Head units (the ReLU'd node outputs summed over slots) active on at least one of n replay states."""
@@ -186,16 +203,7 @@ def probe_model(path: str, episodes: int, m: int):
     lab = s["label"]
     print(f"{path} ({counters['env_steps']} env steps, {counters['updates']} updates): greedy on the model's Q "
           f"succeeds {result['success']:.2f}; head units ever active {alive_units(net, path)}")
-    R = load_checkpoint(path)["replay"]
-    e = replay_episodes(R, cfg.num_unroll, cfg.priority_alpha)
-    print(f"  self-play's replay: {e['episodes']} episodes, {e['mean_length']:.1f} steps each on average, "
-          f"{e['ended_by_touch']:.2f} of them ended by a touch, {e['rewarded']} transitions paid; unrolls with a paid "
-          f"step: {e['paid_unrolls']:.4f} of the rows, {e['paid_mass']:.4f} of the sampling mass")
-    label = {"target": "last steps that touched the target", "distractor": "last steps that touched a distractor",
-             "other": "other steps"}
-    for name, f in replay_fit(net, R, cfg.discount).items():
-        print(f"  its stored {label[name]:36s} "
-              f"{f['n']:6d}: r_hat {f['r']:+.3f}  V(s) {f['v']:+.3f}  V(s' model) {f['v_next']:+.3f}  Q {f['q']:+.3f}")
+    print_replay(net, cfg, path)
     for i, name in enumerate(OUTCOMES):
         sel = lab == i
         print(f"  touches {name:10s} {int(sel.sum()):6d} candidates: r_hat {s['r'][sel].mean():+.3f}  "
@@ -347,6 +355,8 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoints", nargs="*",
                    help="train.py checkpoints (ObjectReaching; --slots oracle, state or state-pose)")
+    p.add_argument("--replay", action="store_true",
+                   help="part 2's replay lines only, for any ObjectReaching train.py run (image slots, EZ-V2 too)")
     p.add_argument("--planners", action="store_true", help="part 1: the true-simulator planners")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--candidates", type=int, default=16, help="uniform candidate actions per step")
@@ -366,7 +376,14 @@ def main():
             print(f"{name:12s} success {r['success']:.2f}  mean length {r['mean_length']:5.1f}  "
                   f"({a.episodes} episodes, {a.candidates} candidates, {time.perf_counter() - t0:.0f} s)", flush=True)
     for path in a.checkpoints:
-        probe_model(path, a.episodes, a.candidates)
+        if a.replay:
+            net, cfg, counters = load_net(path)
+            if cfg.env != "ObjectReaching":
+                raise SystemExit(f"{path}: --replay reads ObjectReaching runs (touches, target), not {cfg.env}")
+            print(f"{path} ({counters['env_steps']} env steps, {counters['updates']} updates):")
+            print_replay(net, cfg, path)
+        else:
+            probe_model(path, a.episodes, a.candidates)
     if a.touch_info:
         r = touch_information(a.touch_info)
         print(f"touch from oracle slots: {r['states']} states, {r['touching']:.2f} touching; MLP train loss "

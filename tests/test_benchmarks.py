@@ -176,6 +176,10 @@ def test_probe_reaching_scores_oracle_and_state_runs_and_refuses_other_runs(tiny
         assert "self-play's replay:" in proc.stdout and "its stored other steps" in proc.stdout
     proc = run("probe_reaching.py", str(tiny_checkpoint), "--episodes", "1")
     assert proc.returncode != 0 and "ObjectReaching run with --slots oracle, state or state-pose" in proc.stderr
+    proc = run("probe_reaching.py", str(state_run), "--replay")  # the replay lines alone, no episodes played
+    assert proc.returncode == 0 and "self-play's replay:" in proc.stdout and "greedy" not in proc.stdout
+    proc = run("probe_reaching.py", str(tiny_checkpoint), "--replay")
+    assert proc.returncode != 0 and "--replay reads ObjectReaching runs" in proc.stderr
 
 
 def test_replay_episodes_counts_what_self_play_stored():
