@@ -114,8 +114,8 @@ class Config:
     """Importance-weight exponent (weights clipped to [0.1, 1])."""
     priority_reward: float = 0.0
     """A sample's priority is |v - z| at its first step plus this times its unroll's largest reward error
-    |r_hat_k - r_k|; 0 = EZ-V2's value error alone. Object Reaching pays on a few steps per episode, and a run whose
-    reward head never learned which cube pays failed (data/results/README.md, session 18)."""
+    |r_hat_k - r_k|; 0 = EZ-V2's value error alone. On Object Reaching state slots 1 made no difference over 4 seeds
+    (0.63 +- 0.25 vs 0.65 +- 0.26 at 30k): a failing run lacks rewarded steps, which no weighting adds (session 19)."""
     value_max: float = 299.0
     """Value support: 51 bins over h(-value_max)..h(value_max) (EZ-V2 DMC: 299)."""
     zero_init_heads: bool = True
