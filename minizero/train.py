@@ -100,8 +100,9 @@ class Config:
     start_training: int = 1_000
     """Transitions collected before the first update (EZ-V2: 2000). On Object Reaching state slots 5000 gave
     0.71 +- 0.14 at 30k over 9 seeds (1000: 0.60 +- 0.24; worst run 0.47 vs 0.13): a run's success follows the
-    rewarded steps its near-random early play collects; at 50k 5000 gave 0.89 +- 0.09 over 9 seeds, while two
-    1000 runs that fail at 30k stay near random. On SLATE slots it changed nothing (0.13), so 1000 stays."""
+    rewarded steps its near-random early play collects; at 50k 5000 gave 0.89 +- 0.09 over 9 seeds, 1000 0.70 +-
+    0.34 over 5 (runs that learn by 30k reach 0.97-1.00; the two that fail at 30k stay near random). On SLATE
+    slots it changed nothing (0.13), so 1000 stays."""
     target_update_interval: int = 200
     """Updates between refreshes of the lagged target network (EZ-V2: 200)."""
     start_mix_step: int = 4_000
