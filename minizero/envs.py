@@ -29,6 +29,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse
 import atexit
+import colorsys
 import contextlib
 import logging
 import math
@@ -84,6 +85,10 @@ TARGET_COLOR = "blue"            # OCRL cw-target-N4C4S1S1-hard: target blue, di
 # Camera: oblique view from the side the cubes are sampled on, framing arena and finger tightly.
 CAMERA_EYE, CAMERA_TARGET, CAMERA_FOV = (0.10, -0.42, 0.52), (0.0, 0.0, 0.09), 50.0
 LIGHT_DIRECTION = (0.0, 0.0, 1.0)  # light from above; shadows off: they halve the speed and add noise
+FLOOR_RGB = (0.42, 0.4, 0.38)
+FINGER_LINKS_DARK, FINGER_LINKS_LIGHT = (-1, 0, 3), (1, 2)   # base, upper, tip | middle, lower (finger.py's materials)
+FINGER_DARK_RGB, FINGER_LIGHT_RGB = (0.3, 0.3, 0.33), (0.85, 0.85, 0.88)
+RANDOMIZE_COLORS = ("none", "cubes", "all")   # ObjectReachingEnv(randomize_colors=...): slot-pretraining data only
 
 
 def sample_cube_positions(rng: np.random.Generator, num: int = 4) -> np.ndarray:
@@ -104,10 +109,16 @@ class ObjectReachingEnv(gym.Env):
     num_cubes = 4
 
     def __init__(self, size: int = 64, max_steps: int = 125, frame_skip: int = 10, segmentation: bool = True,
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, randomize_colors: str = "none"):
+        """randomize_colors: 'none', or domain randomisation for slot-pretraining frames only (_randomize_colors):
+        'cubes' or 'all' (cubes, floor and finger). The target cube's colour is then random too, so an agent could
+        not tell it apart: never train an agent on it."""
+        if randomize_colors not in RANDOMIZE_COLORS:
+            raise ValueError(f"randomize_colors={randomize_colors!r}; valid: {', '.join(RANDOMIZE_COLORS)}")
         import pybullet
         from pybullet_utils import bullet_client
         self.size, self.max_steps, self.frame_skip = size, max_steps, frame_skip
+        self.randomize_colors = randomize_colors
         self.segmentation, self.render_mode = segmentation, render_mode
         self.observation_space = spaces.Box(0, 255, (size, size, 3), np.uint8)
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
@@ -117,7 +128,7 @@ class ObjectReachingEnv(gym.Env):
         p.setGravity(0, 0, -9.81)
         p.setTimeStep(SIM_DT)
         floor_shape = p.createCollisionShape(pybullet.GEOM_BOX, halfExtents=[3.0, 3.0, 0.01])
-        floor_vis = p.createVisualShape(pybullet.GEOM_BOX, halfExtents=[3.0, 3.0, 0.01], rgbaColor=[0.42, 0.4, 0.38, 1])
+        floor_vis = p.createVisualShape(pybullet.GEOM_BOX, halfExtents=[3.0, 3.0, 0.01], rgbaColor=[*FLOOR_RGB, 1])
         self._floor = p.createMultiBody(0, floor_shape, floor_vis, basePosition=[0, 0, -0.01])
         with tempfile.NamedTemporaryFile("w", suffix=".urdf") as f:  # pybullet loads URDFs from files only
             f.write(FINGER_URDF)
@@ -153,8 +164,38 @@ class ObjectReachingEnv(gym.Env):
             p.resetBasePositionAndOrientation(cube, pos.tolist(), [0, 0, 0, 1])
             p.changeVisualShape(cube, -1, rgbaColor=[*COLORS[color], 1.0])
             self._cube_rgb[i] = COLORS[color]
+        if self.randomize_colors != "none":
+            self._randomize_colors(self.randomize_colors == "all")
         self._t = 0
         return self._observe(False)
+
+    def _randomize_colors(self, floor_and_finger: bool):
+        """Slot-pretraining data: the target cube and the finger are in every frame, one of each, so a slot model
+        can keep them in the background's slot (data/slots/README.md, "The blue cube"). Here the cubes (and with
+        floor_and_finger the floor and the finger too) keep their colours with probability 1/2, else get random
+        ones: floor and the finger's two materials uniform RGB, each cube one of the 4 task colours (blue as likely
+        as the rest) or a random saturated hue. The task's own look stays one point of this distribution."""
+        p, rng = self._p, self.np_random
+        if floor_and_finger:
+            self._randomize_floor_and_finger()
+        if rng.random() < 0.5:
+            return
+        for i, cube in enumerate(self._cubes):
+            if rng.random() < 0.5:
+                rgb = COLORS[list(COLORS)[rng.integers(len(COLORS))]]
+            else:
+                rgb = colorsys.hsv_to_rgb(rng.random(), rng.uniform(0.6, 1.0), rng.uniform(0.5, 1.0))
+            p.changeVisualShape(cube, -1, rgbaColor=[*rgb, 1.0])
+            self._cube_rgb[i] = rgb
+
+    def _randomize_floor_and_finger(self):
+        p, rng = self._p, self.np_random
+        floor = FLOOR_RGB if rng.random() < 0.5 else rng.uniform(0.1, 0.9, 3)
+        p.changeVisualShape(self._floor, -1, rgbaColor=[*floor, 1.0])
+        dark, light = ((FINGER_DARK_RGB, FINGER_LIGHT_RGB) if rng.random() < 0.5 else rng.uniform(0.0, 1.0, (2, 3)))
+        for links, rgb in ((FINGER_LINKS_DARK, dark), (FINGER_LINKS_LIGHT, light)):
+            for link in links:
+                p.changeVisualShape(self._finger, link, rgbaColor=[*rgb, 1.0])
 
     def _simulate(self, action) -> tuple[float, bool, bool]:
         """Advance physics by one env step (frame_skip PD-controlled sim steps); returns reward, touched target,
@@ -512,10 +553,15 @@ def _cli(argv=None):
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--size", type=int, default=64)
     collect.add_argument("--frames", type=int, required=True)
+    collect.add_argument("--randomize-colors", choices=RANDOMIZE_COLORS, default="none",
+                         help="ObjectReaching only: domain-randomised colours (slot-pretraining data, not for agents)")
     show.add_argument("--steps", type=int, default=5, help="random steps before the snapshot")
     args = parser.parse_args(argv)
     if args.command == "collect":
-        data = collect_frames(args.env, args.frames, seed=args.seed, size=args.size)
+        if args.randomize_colors != "none" and args.env != "ObjectReaching":
+            parser.error(f"--randomize-colors is implemented for ObjectReaching only, not {args.env}")
+        kw = {"randomize_colors": args.randomize_colors} if args.randomize_colors != "none" else {}
+        data = collect_frames(args.env, args.frames, seed=args.seed, size=args.size, **kw)
         _save_npz(args.out, data)
         print(f"wrote {args.out}: {args.frames} frames, {int(data['episode'][-1]) + 1} episodes")
     else:

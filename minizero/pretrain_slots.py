@@ -85,7 +85,11 @@ class PretrainArgs:
     out: str = ""
     """checkpoint path; '' = data/slots/<env>_<model>.pt (a CSV log goes next to it)"""
     frames_path: str = ""
-    """npz of frames to reuse; '' = data/frames/<env>_<frames>_s<seed>.npz (collected if missing)"""
+    """npz of frames to reuse; '' = data/frames/<env>[_drcubes|_dr]_<frames>_s<seed>.npz (collected if missing)"""
+    randomize_colors: Literal["none", "cubes", "all"] = "none"
+    """ObjectReaching: collect the frames with domain-randomised colours, of the cubes or of all (cubes, floor,
+    finger; envs.ObjectReachingEnv), so that the blue cube (and the finger) is not the same in every frame
+    (data/slots/README.md, "The blue cube")"""
     eval_every: int = 1000
     """steps between held-out FG-ARI evaluations and checkpoints"""
     device: str = "auto"
@@ -96,14 +100,18 @@ class PretrainArgs:
     """checkpoint to continue from (weights and step count; Adam restarts); the CSV log is appended to"""
 
 
-def load_frames(env: str, frames: int, seed: int, path: str = "") -> dict:
+def load_frames(env: str, frames: int, seed: int, path: str = "", randomize_colors: str = "none") -> dict:
     """Random-policy frames from minizero.envs (cached as npz under data/frames/, which git ignores)."""
-    path = path or os.path.join("data", "frames", f"{env}_{frames}_s{seed}.npz")
+    if randomize_colors != "none" and env != "ObjectReaching":
+        raise ValueError(f"randomize_colors is implemented for ObjectReaching only, not {env!r}; drop the flag")
+    tag = {"none": "", "cubes": "_drcubes", "all": "_dr"}[randomize_colors]
+    path = path or os.path.join("data", "frames", f"{env}{tag}_{frames}_s{seed}.npz")
     if os.path.isfile(path):
         return dict(np.load(path))
     from minizero.envs import collect_frames
     print(f"collecting {frames} random-policy frames of {env} (seed {seed}) -> {path}")
-    data = collect_frames(env, frames, seed=seed)
+    data = collect_frames(env, frames, seed=seed, **({"randomize_colors": randomize_colors}
+                                                     if randomize_colors != "none" else {}))
     os.makedirs(os.path.dirname(path), exist_ok=True)
     np.savez_compressed(path + ".tmp.npz", **data)
     os.replace(path + ".tmp.npz", path)
@@ -166,7 +174,7 @@ def pretrain(args: PretrainArgs) -> str:
     torch.manual_seed(args.seed)
     configure_cpu(args.threads)
     device = pick_device(args.device)
-    data = load_frames(args.env, args.frames, args.seed, args.frames_path)
+    data = load_frames(args.env, args.frames, args.seed, args.frames_path, args.randomize_colors)
     episodes = data["episode"]
     val = episodes >= np.quantile(episodes, 0.95)                              # last 5% of episodes held out
     train_frames = torch.as_tensor(data["frames"][~val])

@@ -339,3 +339,23 @@ def test_slot_iters_at_the_trained_three_iterations_give_the_shipped_metrics():
     assert three["fg_ari"] == pytest.approx(shipped["fg_ari"], abs=1e-4)
     assert three["mbo"] == pytest.approx(shipped["mbo"], abs=1e-4)
     assert five["iters"] == 5 and five["fg_ari"] != three["fg_ari"]
+
+
+def test_slot_colors_names_the_target_blue_and_matches_evaluate_s_finger_iou():
+    """Each held-out scene has one blue cube (the target) and one finger; the probe's finger IoU is evaluate's id-1
+    IoU (the BO-QSA checkpoint draws no slots, so it is exact), and names come from the pixels, not the ids."""
+    import json
+
+    import probe_slot_colors
+
+    env = make_env("ObjectReaching")
+    obs, info = env.reset(seed=3)
+    names = probe_slot_colors.object_names(obs, info["segmentation"])
+    env.close()
+    assert names[1] == "finger" and names[info["target_id"]] == "blue" and sorted(names) == [1, 2, 3, 4, 5]
+    assert list(names.values()).count("blue") == 1 and set(names.values()) <= {"finger", "blue", "green", "red", "yellow"}
+    path = os.path.join(ROOT, "data", "slots", "ObjectReaching_slate_boqsa.pt")
+    shipped = json.load(open(path.replace(".pt", "_metrics.json")))
+    scores = probe_slot_colors.iou_by_name(path)
+    assert scores["blue"][1] == scores["finger"][1] == 2000
+    assert scores["finger"][0] == pytest.approx(shipped["best_iou_by_id"]["1"], abs=1e-3)

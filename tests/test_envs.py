@@ -227,6 +227,46 @@ def test_object_reaching_masks_cover_each_object():
     env.close()
 
 
+def _blue_cubes(obs, seg) -> int:
+    """How many of the 4 cubes look blue: over 90 % of the pixels under their mask blue-dominant."""
+    pixels = [obs[seg == 2 + i].astype(float) for i in range(4)]
+    return sum(int((px[:, 2] > px[:, :2].max(1) + 40).mean() > 0.9) for px in pixels)
+
+
+@pytest.mark.parametrize("mode", ["cubes", "all"])
+def test_object_reaching_randomized_colors_vary_the_look_not_the_masks(mode):
+    """randomize_colors (slot-pretraining data only): the cube colours ('all': and the floor's and finger's) change
+    between resets, so the scene no longer holds exactly one blue cube; masks, layout and the seed's
+    reproducibility stay. The default env always looks the same."""
+    plain, rand = make_env("ObjectReaching"), make_env("ObjectReaching", randomize_colors=mode)
+    floors, fingers, blues, plain_looks = set(), set(), set(), set()
+    for seed in range(12):
+        obs, info = rand.reset(seed=seed)
+        seg = info["segmentation"]
+        assert set(np.unique(seg)) == {0, 1, 2, 3, 4, 5}
+        floors.add(tuple(np.median(obs[seg == 0], 0)))
+        fingers.add(tuple(np.median(obs[seg == 1], 0)))
+        blues.add(_blue_cubes(obs, seg))
+        base, base_info = plain.reset(seed=seed)
+        np.testing.assert_array_equal(seg, base_info["segmentation"])            # same layout, same masks
+        assert _blue_cubes(base, base_info["segmentation"]) == 1
+        plain_looks.add((tuple(np.median(base[base_info["segmentation"] == 0], 0)),
+                         tuple(np.median(base[base_info["segmentation"] == 1], 0))))
+        if seed < 3:
+            again, _ = rand.reset(seed=seed)
+            np.testing.assert_array_equal(again, obs)                             # seeded like the layout
+    assert len(plain_looks) == 1
+    (plain_floor, plain_finger), = plain_looks
+    assert blues - {1}, f"every randomised scene still has exactly one blue cube: {blues}"
+    if mode == "all":
+        assert len(floors) >= 5 and len(fingers) >= 5 and plain_floor in floors  # the task's look is one of them
+    else:
+        assert floors == {plain_floor} and fingers == {plain_finger}
+    rand.close(), plain.close()
+    with pytest.raises(ValueError, match="valid: none, cubes, all"):
+        E.ObjectReachingEnv(randomize_colors="yes")
+
+
 def test_object_reaching_object_states_are_the_simulator_s():
     """info["object_state"] (train.py --slots state): finger row = tip, joints and their velocities; cube rows =
     centres and colours, in mask-id order, the target the only blue one."""

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from minizero.pretrain_slots import EvaluateArgs, PretrainArgs, evaluate, pretrain, warm_start
+from minizero.pretrain_slots import EvaluateArgs, PretrainArgs, evaluate, load_frames, pretrain, warm_start
 from minizero.slots import (DINOSAUR, SLATE, DinosaurConfig, SlateConfig, SlotAttention, SlotsExtractor, best_overlaps,
                             fg_ari, load_checkpoint, mean_best_overlap, save_checkpoint, slot_consistency, to_image)
 
@@ -263,6 +263,11 @@ def test_pretrain_and_evaluate_entry_points(tmp_path):
                           slot_init="learned"))
     dino, meta = load_checkpoint(str(tmp_path / "d.pt"), expect="dinosaur")
     assert meta["steps"] == 2 and dino.slot_attention.init == "learned"
+
+
+def test_randomized_colors_only_for_object_reaching():
+    with pytest.raises(ValueError, match="ObjectReaching only"):
+        load_frames("Shapes2D", 10, 0, randomize_colors="cubes")
 
 
 def test_pretrain_resume_continues_steps(tmp_path):
