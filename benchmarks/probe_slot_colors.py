@@ -35,28 +35,33 @@ def object_names(frame: np.ndarray, mask: np.ndarray) -> dict[int, str]:
 
 
 @torch.no_grad()
-def iou_by_name(path: str, batch: int = 64) -> dict[str, tuple[float, int]]:
-    """Mean best IoU and count per object name of checkpoint `path` on evaluate's held-out frames."""
-    model, meta = load_checkpoint(path)
+def iou_by_name(model, frames: np.ndarray, masks: np.ndarray, batch: int = 64) -> dict[str, tuple[float, int]]:
+    """Mean best IoU and count per object name (finger, blue, green, ...) of a slot model on these frames."""
     model.eval()
-    data = load_frames(meta.get("env", "ObjectReaching"), 2000, 12345, "")
-    torch.manual_seed(12345)                                                         # evaluate's slot samples
     found: dict[str, list[float]] = {}
-    for i in range(0, len(data["frames"]), batch):
-        frames, masks = data["frames"][i:i + batch], data["masks"][i:i + batch]
-        image = to_image(frames)
-        best, present = best_overlaps(torch.as_tensor(masks), grid_masks(model.encode(image)[1], image.shape[-1]))
-        for j in range(len(frames)):
-            for obj, name in object_names(frames[j], masks[j]).items():
+    for i in range(0, len(frames), batch):
+        f, m = frames[i:i + batch], masks[i:i + batch]
+        image = to_image(f)
+        best, present = best_overlaps(torch.as_tensor(m), grid_masks(model.encode(image)[1], image.shape[-1]))
+        for j in range(len(f)):
+            for obj, name in object_names(f[j], m[j]).items():
                 if present[j, obj - 1]:
                     found.setdefault(name, []).append(float(best[j, obj - 1]))
     return {name: (float(np.mean(v)), len(v)) for name, v in sorted(found.items())}
 
 
+def heldout_iou_by_name(path: str) -> dict[str, tuple[float, int]]:
+    """iou_by_name of checkpoint `path` on evaluate's held-out frames, with evaluate's slot samples."""
+    model, meta = load_checkpoint(path)
+    data = load_frames(meta.get("env", "ObjectReaching"), 2000, 12345, "")
+    torch.manual_seed(12345)
+    return iou_by_name(model, data["frames"], data["masks"])
+
+
 def main(paths: list[str]) -> None:
     configure_cpu(1)
     for path in paths:
-        scores = iou_by_name(path)
+        scores = heldout_iou_by_name(path)
         print(f"{path}: best IoU " + ", ".join(f"{k} {v:.3f} ({n})" for k, (v, n) in scores.items()), flush=True)
 
 

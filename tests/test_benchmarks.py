@@ -356,6 +356,6 @@ def test_slot_colors_names_the_target_blue_and_matches_evaluate_s_finger_iou():
     assert list(names.values()).count("blue") == 1 and set(names.values()) <= {"finger", "blue", "green", "red", "yellow"}
     path = os.path.join(ROOT, "data", "slots", "ObjectReaching_slate_boqsa.pt")
     shipped = json.load(open(path.replace(".pt", "_metrics.json")))
-    scores = probe_slot_colors.iou_by_name(path)
+    scores = probe_slot_colors.heldout_iou_by_name(path)
     assert scores["blue"][1] == scores["finger"][1] == 2000
     assert scores["finger"][0] == pytest.approx(shipped["best_iou_by_id"]["1"], abs=1e-3)
