@@ -189,6 +189,7 @@ class ObjectReachingEnv(gym.Env):
             self._cube_rgb[i] = rgb
 
     def _randomize_floor_and_finger(self):
+        """Floor and the finger's two materials: their own colours with probability 1/2 each, else random RGB."""
         p, rng = self._p, self.np_random
         floor = FLOOR_RGB if rng.random() < 0.5 else rng.uniform(0.1, 0.9, 3)
         p.changeVisualShape(self._floor, -1, rgbaColor=[*floor, 1.0])
@@ -505,10 +506,15 @@ def make_env(name: str, **kw) -> gym.Env:
 
 
 def collect_frames(name: str, num_frames: int, seed: int = 0, size: int = 64, progress: bool = True,
-                   **env_kw) -> dict:
+                   randomize_colors: str = "none", **env_kw) -> dict:
     """Roll a uniform random policy; frames uint8 [N, H, W, 3], masks uint8 [N, H, W], episode int32 [N]
-    (frames of one episode are consecutive, from its reset observation to its last one)."""
+    (frames of one episode are consecutive, from its reset observation to its last one). randomize_colors:
+    ObjectReachingEnv's, for slot-pretraining data."""
     from tqdm import tqdm
+    if randomize_colors != "none":
+        if name != "ObjectReaching":
+            raise ValueError(f"randomize colors is implemented for ObjectReaching only, not {name!r}; drop the flag")
+        env_kw["randomize_colors"] = randomize_colors
     env = make_env(name, size=size, **env_kw)
     env.action_space.seed(seed)
     out = {"frames": np.zeros((num_frames, size, size, 3), np.uint8),
@@ -558,10 +564,11 @@ def _cli(argv=None):
     show.add_argument("--steps", type=int, default=5, help="random steps before the snapshot")
     args = parser.parse_args(argv)
     if args.command == "collect":
-        if args.randomize_colors != "none" and args.env != "ObjectReaching":
-            parser.error(f"--randomize-colors is implemented for ObjectReaching only, not {args.env}")
-        kw = {"randomize_colors": args.randomize_colors} if args.randomize_colors != "none" else {}
-        data = collect_frames(args.env, args.frames, seed=args.seed, size=args.size, **kw)
+        try:
+            data = collect_frames(args.env, args.frames, seed=args.seed, size=args.size,
+                                  randomize_colors=args.randomize_colors)
+        except ValueError as e:          # --randomize-colors for an env that has none
+            parser.error(str(e))
         _save_npz(args.out, data)
         print(f"wrote {args.out}: {args.frames} frames, {int(data['episode'][-1]) + 1} episodes")
     else:

@@ -102,16 +102,13 @@ class PretrainArgs:
 
 def load_frames(env: str, frames: int, seed: int, path: str = "", randomize_colors: str = "none") -> dict:
     """Random-policy frames from minizero.envs (cached as npz under data/frames/, which git ignores)."""
-    if randomize_colors != "none" and env != "ObjectReaching":
-        raise ValueError(f"randomize_colors is implemented for ObjectReaching only, not {env!r}; drop the flag")
     tag = {"none": "", "cubes": "_drcubes", "all": "_dr"}[randomize_colors]
     path = path or os.path.join("data", "frames", f"{env}{tag}_{frames}_s{seed}.npz")
     if os.path.isfile(path):
         return dict(np.load(path))
     from minizero.envs import collect_frames
     print(f"collecting {frames} random-policy frames of {env} (seed {seed}) -> {path}")
-    data = collect_frames(env, frames, seed=seed, **({"randomize_colors": randomize_colors}
-                                                     if randomize_colors != "none" else {}))
+    data = collect_frames(env, frames, seed=seed, randomize_colors=randomize_colors)
     os.makedirs(os.path.dirname(path), exist_ok=True)
     np.savez_compressed(path + ".tmp.npz", **data)
     os.replace(path + ".tmp.npz", path)

@@ -388,6 +388,10 @@ def test_collect_cli_writes_npz(tmp_path):
     data = np.load(out)
     assert data["frames"].shape == (30, 32, 32, 3) and data["masks"].shape == (30, 32, 32)
     assert data["episode"].shape == (30,) and data["masks"].max() == 5
+    bad = subprocess.run([sys.executable, "minizero/envs.py", "collect", "--env", "Shapes2D", "--frames", "5",
+                          "--out", str(tmp_path / "x.npz"), "--randomize-colors", "cubes"], capture_output=True,
+                         text=True, cwd=Path(__file__).resolve().parents[1])
+    assert bad.returncode == 2 and "ObjectReaching only" in bad.stderr and not (tmp_path / "x.npz").exists()
 
 
 def test_object_reaching_prints_nothing_to_stdout():
