@@ -85,10 +85,11 @@ class PretrainArgs:
     out: str = ""
     """checkpoint path; '' = data/slots/<env>_<model>.pt (a CSV log goes next to it)"""
     frames_path: str = ""
-    """npz of frames to reuse; '' = data/frames/<env>[_drcubes|_dr]_<frames>_s<seed>.npz (collected if missing)"""
-    randomize_colors: Literal["none", "cubes", "all"] = "none"
-    """ObjectReaching: collect the frames with domain-randomised colours, of the cubes or of all (cubes, floor,
-    finger; envs.ObjectReachingEnv), so that the blue cube (and the finger) is not the same in every frame
+    """npz of frames to reuse; '' = data/frames/<env>[_drcubes|_drfinger|_dr]_<frames>_s<seed>.npz (collected if missing)"""
+    randomize_colors: Literal["none", "cubes", "cubes+finger", "all"] = "none"
+    """ObjectReaching: collect the frames with domain-randomised colours: of the cubes, the cubes and the finger,
+    or all (cubes, finger, floor; envs.ObjectReachingEnv), so that the blue cube (and the finger) is not the same in
+    every frame
     (data/slots/README.md, "The blue cube")"""
     eval_every: int = 1000
     """steps between held-out FG-ARI evaluations and checkpoints"""
@@ -102,7 +103,7 @@ class PretrainArgs:
 
 def load_frames(env: str, frames: int, seed: int, path: str = "", randomize_colors: str = "none") -> dict:
     """Random-policy frames from minizero.envs (cached as npz under data/frames/, which git ignores)."""
-    tag = {"none": "", "cubes": "_drcubes", "all": "_dr"}[randomize_colors]
+    tag = {"none": "", "cubes": "_drcubes", "cubes+finger": "_drfinger", "all": "_dr"}[randomize_colors]
     path = path or os.path.join("data", "frames", f"{env}{tag}_{frames}_s{seed}.npz")
     if os.path.isfile(path):
         return dict(np.load(path))

@@ -233,9 +233,10 @@ def _blue_cubes(obs, seg) -> int:
     return sum(int((px[:, 2] > px[:, :2].max(1) + 40).mean() > 0.9) for px in pixels)
 
 
-@pytest.mark.parametrize("mode", ["cubes", "all"])
+@pytest.mark.parametrize("mode", ["cubes", "cubes+finger", "all"])
 def test_object_reaching_randomized_colors_vary_the_look_not_the_masks(mode):
-    """randomize_colors (slot-pretraining data only): the cube colours ('all': and the floor's and finger's) change
+    """randomize_colors (slot-pretraining data only): the cube colours (and the finger's, and the floor's, as the
+    mode says) change
     between resets, so the scene no longer holds exactly one blue cube; masks, layout and the seed's
     reproducibility stay. The default env always looks the same."""
     plain, rand = make_env("ObjectReaching"), make_env("ObjectReaching", randomize_colors=mode)
@@ -259,11 +260,15 @@ def test_object_reaching_randomized_colors_vary_the_look_not_the_masks(mode):
     (plain_floor, plain_finger), = plain_looks
     assert blues - {1}, f"every randomised scene still has exactly one blue cube: {blues}"
     if mode == "all":
-        assert len(floors) >= 5 and len(fingers) >= 5 and plain_floor in floors  # the task's look is one of them
+        assert len(floors) >= 5 and plain_floor in floors                         # the task's look is one of them
     else:
-        assert floors == {plain_floor} and fingers == {plain_finger}
+        assert floors == {plain_floor}
+    if mode == "cubes":
+        assert fingers == {plain_finger}
+    else:
+        assert len(fingers) >= 5 and plain_finger in fingers
     rand.close(), plain.close()
-    with pytest.raises(ValueError, match="valid: none, cubes, all"):
+    with pytest.raises(ValueError, match="valid: none, cubes, cubes\\+finger, all"):
         E.ObjectReachingEnv(randomize_colors="yes")
 
 
