@@ -5,6 +5,8 @@ colours and counts vary. `slots.py evaluate` gives the best IoU per object *id*,
 it cannot say whether the blue cube is the one a model misses. This probe re-scores checkpoints on evaluate's
 held-out frames (2000 frames, seed 12345, its slot samples) and groups each object's best IoU (over slots, hard
 masks) by what it is: the finger, or the cube colour of envs.COLORS nearest (by cosine) to its mean pixel colour.
+A second line says how much of each part the background's slot (in each frame, the slot owning most floor pixels)
+takes: the floor, the finger's dark links (base, upper link, tip), its light links (middle, lower) and the cubes.
 
     python benchmarks/probe_slot_colors.py data/slots/ObjectReaching_slate.pt [more checkpoints]
 """
@@ -50,19 +52,44 @@ def iou_by_name(model, frames: np.ndarray, masks: np.ndarray, batch: int = 64) -
     return {name: (float(np.mean(v)), len(v)) for name, v in sorted(found.items())}
 
 
-def heldout_iou_by_name(path: str) -> dict[str, tuple[float, int]]:
-    """iou_by_name of checkpoint `path` on evaluate's held-out frames, with evaluate's slot samples."""
+@torch.no_grad()
+def background_shares(model, frames: np.ndarray, masks: np.ndarray, batch: int = 64) -> dict[str, float]:
+    """Fraction of each part's pixels (floor, finger dark / light links, cubes) whose argmax slot is the frame's
+    background slot: the one owning most of its floor pixels. The finger's materials are told apart by brightness."""
+    model.eval()
+    owner = np.concatenate([grid_masks(model.encode(to_image(frames[i:i + batch]))[1], frames.shape[1]).argmax(1)
+                            .numpy() for i in range(0, len(frames), batch)])             # [N, H, W] slot index
+    slots = int(owner.max()) + 1
+    floor_counts = np.stack([np.bincount(o[m == 0], minlength=slots) for o, m in zip(owner, masks)])
+    in_background = owner == floor_counts.argmax(1)[:, None, None]                     # [N, H, W]
+    bright = frames.astype(float).mean(-1) >= 128
+    parts = {"floor": masks == 0, "finger dark": (masks == 1) & ~bright, "finger light": (masks == 1) & bright,
+             "cubes": masks >= 2}
+    return {k: float(in_background[sel].mean()) for k, sel in parts.items()}
+
+
+def heldout_frames(path: str):
+    """Checkpoint `path` and evaluate's held-out frames; seeds torch like evaluate (its slot samples)."""
     model, meta = load_checkpoint(path)
     data = load_frames(meta.get("env", "ObjectReaching"), 2000, 12345, "")
     torch.manual_seed(12345)
-    return iou_by_name(model, data["frames"], data["masks"])
+    return model, data["frames"], data["masks"]
+
+
+def heldout_iou_by_name(path: str) -> dict[str, tuple[float, int]]:
+    """iou_by_name of checkpoint `path` on evaluate's held-out frames, with evaluate's slot samples."""
+    return iou_by_name(*heldout_frames(path))
 
 
 def main(paths: list[str]) -> None:
     configure_cpu(1)
     for path in paths:
-        scores = heldout_iou_by_name(path)
+        model, frames, masks = heldout_frames(path)
+        scores = iou_by_name(model, frames, masks)
         print(f"{path}: best IoU " + ", ".join(f"{k} {v:.3f} ({n})" for k, (v, n) in scores.items()), flush=True)
+        torch.manual_seed(12345)
+        shares = background_shares(model, frames, masks)
+        print("  share in the background's slot: " + ", ".join(f"{k} {v:.2f}" for k, v in shares.items()), flush=True)
 
 
 if __name__ == "__main__":
