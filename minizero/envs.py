@@ -88,7 +88,8 @@ LIGHT_DIRECTION = (0.0, 0.0, 1.0)  # light from above; shadows off: they halve t
 FLOOR_RGB = (0.42, 0.4, 0.38)
 FINGER_LINKS_DARK, FINGER_LINKS_LIGHT = (-1, 0, 3), (1, 2)   # base, upper, tip | middle, lower (finger.py's materials)
 FINGER_DARK_RGB, FINGER_LIGHT_RGB = (0.3, 0.3, 0.33), (0.85, 0.85, 0.88)
-RANDOMIZE_COLORS = ("none", "cubes", "cubes+finger", "all")   # ObjectReachingEnv(randomize_colors=...): slot-pretraining data only
+# ObjectReachingEnv(randomize_colors=...): slot-pretraining data only
+RANDOMIZE_COLORS = ("none", "cubes", "cubes+finger", "all")
 
 
 def sample_cube_positions(rng: np.random.Generator, num: int = 4) -> np.ndarray:
@@ -111,8 +112,8 @@ class ObjectReachingEnv(gym.Env):
     def __init__(self, size: int = 64, max_steps: int = 125, frame_skip: int = 10, segmentation: bool = True,
                  render_mode: str | None = None, randomize_colors: str = "none"):
         """randomize_colors: 'none', or domain randomisation for slot-pretraining frames only (_randomize_colors):
-        'cubes', 'cubes+finger' or 'all' (cubes, finger and floor). The target cube's colour is then random too, so an agent could
-        not tell it apart: never train an agent on it."""
+        'cubes', 'cubes+finger' or 'all' (cubes, finger and floor). The target cube's colour is then random too, so
+        an agent could not tell it apart: never train an agent on it."""
         if randomize_colors not in RANDOMIZE_COLORS:
             raise ValueError(f"randomize_colors={randomize_colors!r}; valid: {', '.join(RANDOMIZE_COLORS)}")
         import pybullet
@@ -172,12 +173,12 @@ class ObjectReachingEnv(gym.Env):
     def _randomize_colors(self, finger: bool, floor: bool):
         """Slot-pretraining data: the target cube and the finger are in every frame, one of each, so a slot model
         can keep them in the background's slot (data/slots/README.md, "The blue cube"). Here the cubes (and the finger,
-        and the floor, as asked) keep their colours with probability 1/2, else get random
-        ones: floor and the finger's two materials uniform RGB, each cube one of the 4 task colours (blue as likely
-        as the rest) or a random saturated hue. The task's own look stays one point of this distribution."""
+        and the floor, as asked) keep their colours with probability 1/2, else get random ones: floor and the
+        finger's two materials uniform RGB, each cube one of the 4 task colours (blue as likely as the rest) or a
+        random saturated hue. The task's own look stays one point of this distribution."""
         p, rng = self._p, self.np_random
         if finger:
-            self._randomize_floor_and_finger(floor)
+            self._randomize_finger(floor)
         if rng.random() < 0.5:
             return
         for i, cube in enumerate(self._cubes):
@@ -188,9 +189,9 @@ class ObjectReachingEnv(gym.Env):
             p.changeVisualShape(cube, -1, rgbaColor=[*rgb, 1.0])
             self._cube_rgb[i] = rgb
 
-    def _randomize_floor_and_finger(self, floor: bool = True):
-        """Floor (if asked) and the finger's two materials: their own colours with probability 1/2 each, else
-        random RGB."""
+    def _randomize_finger(self, floor: bool):
+        """The finger's two materials (and first the floor, if asked): their own colours with probability 1/2
+        each, else random RGB."""
         p, rng = self._p, self.np_random
         if floor:
             rgb = FLOOR_RGB if rng.random() < 0.5 else rng.uniform(0.1, 0.9, 3)

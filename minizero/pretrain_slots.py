@@ -85,12 +85,12 @@ class PretrainArgs:
     out: str = ""
     """checkpoint path; '' = data/slots/<env>_<model>.pt (a CSV log goes next to it)"""
     frames_path: str = ""
-    """npz of frames to reuse; '' = data/frames/<env>[_drcubes|_drfinger|_dr]_<frames>_s<seed>.npz (collected if missing)"""
+    """npz of frames to reuse; '' = data/frames/<env>[_drcubes|_drfinger|_dr]_<frames>_s<seed>.npz (collected
+    if missing)"""
     randomize_colors: Literal["none", "cubes", "cubes+finger", "all"] = "none"
     """ObjectReaching: collect the frames with domain-randomised colours: of the cubes, the cubes and the finger,
     or all (cubes, finger, floor; envs.ObjectReachingEnv), so that the blue cube (and the finger) is not the same in
-    every frame
-    (data/slots/README.md, "The blue cube")"""
+    every frame (data/slots/README.md, "The blue cube")"""
     eval_every: int = 1000
     """steps between held-out FG-ARI evaluations and checkpoints"""
     device: str = "auto"

@@ -236,9 +236,8 @@ def _blue_cubes(obs, seg) -> int:
 @pytest.mark.parametrize("mode", ["cubes", "cubes+finger", "all"])
 def test_object_reaching_randomized_colors_vary_the_look_not_the_masks(mode):
     """randomize_colors (slot-pretraining data only): the cube colours (and the finger's, and the floor's, as the
-    mode says) change
-    between resets, so the scene no longer holds exactly one blue cube; masks, layout and the seed's
-    reproducibility stay. The default env always looks the same."""
+    mode says) change between resets, so the scene no longer holds exactly one blue cube; masks, layout and the
+    seed's reproducibility stay. The default env always looks the same."""
     plain, rand = make_env("ObjectReaching"), make_env("ObjectReaching", randomize_colors=mode)
     floors, fingers, blues, plain_looks = set(), set(), set(), set()
     for seed in range(12):
