@@ -37,58 +37,52 @@ def object_names(frame: np.ndarray, mask: np.ndarray) -> dict[int, str]:
 
 
 @torch.no_grad()
-def iou_by_name(model, frames: np.ndarray, masks: np.ndarray, batch: int = 64) -> dict[str, tuple[float, int]]:
-    """Mean best IoU and count per object name (finger, blue, green, ...) of a slot model on these frames."""
+def slot_owners(model, frames: np.ndarray, batch: int = 64) -> np.ndarray:
+    """Each pixel's argmax slot (its hard mask) under a slot model: int [N, H, W]."""
     model.eval()
+    return np.concatenate([grid_masks(model.encode(to_image(frames[i:i + batch]))[1], frames.shape[1]).argmax(1)
+                           .numpy() for i in range(0, len(frames), batch)])
+
+
+def iou_by_name(owners: np.ndarray, frames: np.ndarray, masks: np.ndarray) -> dict[str, tuple[float, int]]:
+    """Mean best IoU and count per object name (finger, blue, green, ...) of the slots' hard masks `owners`."""
+    best, present = best_overlaps(torch.as_tensor(masks), torch.as_tensor(owners))
     found: dict[str, list[float]] = {}
-    for i in range(0, len(frames), batch):
-        f, m = frames[i:i + batch], masks[i:i + batch]
-        image = to_image(f)
-        best, present = best_overlaps(torch.as_tensor(m), grid_masks(model.encode(image)[1], image.shape[-1]))
-        for j in range(len(f)):
-            for obj, name in object_names(f[j], m[j]).items():
-                if present[j, obj - 1]:
-                    found.setdefault(name, []).append(float(best[j, obj - 1]))
+    for j in range(len(frames)):
+        for obj, name in object_names(frames[j], masks[j]).items():
+            if present[j, obj - 1]:
+                found.setdefault(name, []).append(float(best[j, obj - 1]))
     return {name: (float(np.mean(v)), len(v)) for name, v in sorted(found.items())}
 
 
-@torch.no_grad()
-def background_shares(model, frames: np.ndarray, masks: np.ndarray, batch: int = 64) -> dict[str, float]:
-    """Fraction of each part's pixels (floor, finger dark / light links, cubes) whose argmax slot is the frame's
+def background_shares(owners: np.ndarray, frames: np.ndarray, masks: np.ndarray) -> dict[str, float]:
+    """Fraction of each part's pixels (floor, finger dark / light links, cubes) whose slot in `owners` is the frame's
     background slot: the one owning most of its floor pixels. The finger's materials are told apart by brightness."""
-    model.eval()
-    owner = np.concatenate([grid_masks(model.encode(to_image(frames[i:i + batch]))[1], frames.shape[1]).argmax(1)
-                            .numpy() for i in range(0, len(frames), batch)])             # [N, H, W] slot index
-    slots = int(owner.max()) + 1
-    floor_counts = np.stack([np.bincount(o[m == 0], minlength=slots) for o, m in zip(owner, masks)])
-    in_background = owner == floor_counts.argmax(1)[:, None, None]                     # [N, H, W]
+    slots = int(owners.max()) + 1
+    floor_counts = np.stack([np.bincount(o[m == 0], minlength=slots) for o, m in zip(owners, masks)])
+    in_background = owners == floor_counts.argmax(1)[:, None, None]                   # [N, H, W]
     bright = frames.astype(float).mean(-1) >= 128
     parts = {"floor": masks == 0, "finger dark": (masks == 1) & ~bright, "finger light": (masks == 1) & bright,
              "cubes": masks >= 2}
     return {k: float(in_background[sel].mean()) for k, sel in parts.items()}
 
 
-def heldout_frames(path: str):
-    """Checkpoint `path` and evaluate's held-out frames; seeds torch like evaluate (its slot samples)."""
+def heldout_owners(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """slot_owners of checkpoint `path` on evaluate's held-out frames, with evaluate's slot samples; and the frames
+    and masks."""
     model, meta = load_checkpoint(path)
     data = load_frames(meta.get("env", "ObjectReaching"), 2000, 12345, "")
     torch.manual_seed(12345)
-    return model, data["frames"], data["masks"]
-
-
-def heldout_iou_by_name(path: str) -> dict[str, tuple[float, int]]:
-    """iou_by_name of checkpoint `path` on evaluate's held-out frames, with evaluate's slot samples."""
-    return iou_by_name(*heldout_frames(path))
+    return slot_owners(model, data["frames"]), data["frames"], data["masks"]
 
 
 def main(paths: list[str]) -> None:
     configure_cpu(1)
     for path in paths:
-        model, frames, masks = heldout_frames(path)
-        scores = iou_by_name(model, frames, masks)
+        owners, frames, masks = heldout_owners(path)
+        scores = iou_by_name(owners, frames, masks)
         print(f"{path}: best IoU " + ", ".join(f"{k} {v:.3f} ({n})" for k, (v, n) in scores.items()), flush=True)
-        torch.manual_seed(12345)
-        shares = background_shares(model, frames, masks)
+        shares = background_shares(owners, frames, masks)
         print("  share in the background's slot: " + ", ".join(f"{k} {v:.2f}" for k, v in shares.items()), flush=True)
 
 

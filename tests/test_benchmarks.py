@@ -356,13 +356,15 @@ def test_slot_colors_names_the_target_blue_and_matches_evaluate_s_finger_iou():
     assert list(names.values()).count("blue") == 1 and set(names.values()) <= {"finger", "blue", "green", "red", "yellow"}
     path = os.path.join(ROOT, "data", "slots", "ObjectReaching_slate_boqsa.pt")
     shipped = json.load(open(path.replace(".pt", "_metrics.json")))
-    scores = probe_slot_colors.heldout_iou_by_name(path)
+    owners, frames, masks = probe_slot_colors.heldout_owners(path)
+    scores = probe_slot_colors.iou_by_name(owners, frames, masks)
     assert scores["blue"][1] == scores["finger"][1] == 2000
     assert scores["finger"][0] == pytest.approx(shipped["best_iou_by_id"]["1"], abs=1e-3)
     # the token BO-QSA model gives the finger a slot of its own (best IoU 0.42), the default leaves it in the
     # background's (0.07): the share of finger pixels in each frame's background slot tells them apart
-    for name, low, high in (("ObjectReaching_slate_boqsa.pt", 0.0, 0.4), ("ObjectReaching_slate.pt", 0.8, 1.0)):
-        model, frames, masks = probe_slot_colors.heldout_frames(os.path.join(ROOT, "data", "slots", name))
-        shares = probe_slot_colors.background_shares(model, frames[:64], masks[:64])
+    default = probe_slot_colors.load_checkpoint(os.path.join(ROOT, "data", "slots", "ObjectReaching_slate.pt"))[0]
+    for name, own, low, high in (("boqsa", owners[:64], 0.0, 0.4),
+                                 ("default", probe_slot_colors.slot_owners(default, frames[:64]), 0.8, 1.0)):
+        shares = probe_slot_colors.background_shares(own, frames[:64], masks[:64])
         assert shares["floor"] > 0.8, (name, shares)
         assert low <= shares["finger dark"] <= high and low <= shares["finger light"] <= high, (name, shares)
