@@ -268,6 +268,10 @@ def test_pretrain_and_evaluate_entry_points(tmp_path):
 def test_randomized_colors_only_for_object_reaching():
     with pytest.raises(ValueError, match="ObjectReaching only"):
         load_frames("Shapes2D", 10, 0, randomize_colors="cubes")
+    # the pretrain CLI's choices are the env's modes (a mode added to one and not the other fails here)
+    import typing
+    from minizero.envs import RANDOMIZE_COLORS
+    assert typing.get_args(typing.get_type_hints(PretrainArgs)["randomize_colors"]) == RANDOMIZE_COLORS
 
 
 def test_pretrain_resume_continues_steps(tmp_path):
