@@ -394,7 +394,7 @@ def train(cfg: Config, state: dict | None = None) -> dict:
     configure_cpu(cfg.threads)
     model_slots = None
     if cfg.slots == "learned":
-        model_slots, _ = load_checkpoint(cfg.slots_checkpoint, device=str(device))  # frozen; shared by every env
+        model_slots, _ = load_checkpoint(cfg.slots_checkpoint, device=str(device), env=cfg.env)  # frozen, shared
     vec_env = DummyVecEnv([lambda e=e: Monitor(e) for e in make_slot_envs(cfg, cfg.num_envs, model_slots, str(device))])
     eval_envs = make_slot_envs(cfg, min(cfg.eval_episodes, 8), model_slots, str(device))
     log = EvalLog(cfg, eval_envs, state)

@@ -85,8 +85,8 @@ class PretrainArgs:
     out: str = ""
     """checkpoint path; '' = data/slots/<env>_<model>.pt (a CSV log goes next to it)"""
     frames_path: str = ""
-    """npz of frames to reuse; '' = data/frames/<env>[_drcubes|_drfinger|_dr]_<frames>_s<seed>.npz (collected
-    if missing)"""
+    """npz of frames to reuse; '' = data/frames/<env>[-<scene>][_drcubes|_drfinger|_dr]_<frames>_s<seed>.npz
+    (collected if missing; <scene> is envs.SCENES')"""
     randomize_colors: Literal["none", "cubes", "cubes+finger", "all"] = "none"
     """ObjectReaching: collect the frames with domain-randomised colours: of the cubes, the cubes and the finger,
     or all (cubes, finger, floor; envs.ObjectReachingEnv), so that the blue cube (and the finger) is not the same in
@@ -103,8 +103,10 @@ class PretrainArgs:
 
 def load_frames(env: str, frames: int, seed: int, path: str = "", randomize_colors: str = "none") -> dict:
     """Random-policy frames from minizero.envs (cached as npz under data/frames/, which git ignores)."""
+    from minizero.envs import SCENES
     tag = {"none": "", "cubes": "_drcubes", "cubes+finger": "_drfinger", "all": "_dr"}[randomize_colors]
-    path = path or os.path.join("data", "frames", f"{env}{tag}_{frames}_s{seed}.npz")
+    scene = f"-{SCENES[env]}" if env in SCENES else ""
+    path = path or os.path.join("data", "frames", f"{env}{scene}{tag}_{frames}_s{seed}.npz")
     if os.path.isfile(path):
         return dict(np.load(path))
     from minizero.envs import collect_frames
@@ -209,7 +211,9 @@ def pretrain(args: PretrainArgs) -> str:
             groups[key].append(p)
     base = {"dvae": args.lr_dvae, "encoder": args.lr_encoder, "decoder": args.lr_decoder}
     opt = torch.optim.Adam([{"params": v, "lr": base[k], "name": k} for k, v in groups.items() if v])
-    meta = {"env": args.env, "args": asdict(args), "dataset_frames": int(len(train_frames)), "steps": 0}
+    from minizero.envs import SCENES
+    meta = {"env": args.env, "scene": SCENES.get(args.env, ""), "args": asdict(args),
+            "dataset_frames": int(len(train_frames)), "steps": 0}
     fields = ["step", "seconds", "loss", "mse", "ce", "tau", "lr_encoder", "val_fg_ari", "val_mbo"]
     if not (args.resume and os.path.isfile(log_path)):
         with open(log_path, "w", newline="") as f:

@@ -81,7 +81,7 @@ class Observer:
                 raise FileNotFoundError(
                     f"slots checkpoint {cfg.slots_checkpoint!r} not found; pretrain one with "
                     f"`python minizero/slots.py pretrain --env {cfg.env}` or pass --slots-checkpoint PATH")
-            self.extractor = SlotsExtractor.from_checkpoint(cfg.slots_checkpoint, str(device))
+            self.extractor = SlotsExtractor.from_checkpoint(cfg.slots_checkpoint, str(device), env=cfg.env)
             self.num_slots, self.slot_dim = self.extractor.num_slots, self.extractor.slot_dim * self.stack
 
     def reset(self, indices=None):

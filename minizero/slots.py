@@ -28,8 +28,9 @@ import torch.nn.functional as F
 from minizero.common import atomic_torch_save, pick_device
 
 CHECKPOINT_FORMAT = "minizero.slots/1"
-# K = objects + background; the robot counts as an object (CONVENTIONS: envs.py segmentation).
-DEFAULT_SLOTS = {"ObjectReaching": 6, "Shapes2D": 6, "BlockLifting": 4}
+# K = objects + background; the robot counts as an object (ObjectReaching: the moving finger, 4 cubes, the two fixed
+# fingers and the stage).
+DEFAULT_SLOTS = {"ObjectReaching": 8, "Shapes2D": 6, "BlockLifting": 4}
 
 
 def to_image(obs) -> torch.Tensor:
@@ -398,8 +399,10 @@ def save_checkpoint(path: str, model: nn.Module, meta: dict | None = None) -> No
     atomic_torch_save(blob, path)
 
 
-def load_checkpoint(path: str, expect: str | None = None, device: str = "cpu") -> tuple[nn.Module, dict]:
-    """Rebuild a slot model from a checkpoint written by save_checkpoint. Returns (model in eval mode, meta)."""
+def load_checkpoint(path: str, expect: str | None = None, device: str = "cpu",
+                    env: str | None = None) -> tuple[nn.Module, dict]:
+    """Rebuild a slot model from a checkpoint written by save_checkpoint. Returns (model in eval mode, meta).
+    With env given, the checkpoint must have been pretrained on that env's frames as they look now (envs.SCENES)."""
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises several types for truncated / foreign files
@@ -410,10 +413,20 @@ def load_checkpoint(path: str, expect: str | None = None, device: str = "cpu") -
                          "pass a file written by `python minizero/slots.py pretrain`")
     if expect is not None and blob["model"] != expect:
         raise ValueError(f"{path!r} holds a {blob['model']!r} model but {expect!r} was expected")
+    meta = blob.get("meta", {})
+    if env is not None:
+        from minizero.envs import SCENES
+        if meta.get("env", env) != env:
+            raise ValueError(f"{path!r} was pretrained on {meta['env']} frames, not {env}: pass a slots checkpoint of "
+                             f"{env} (--slots-checkpoint), or pretrain one: python minizero/slots.py pretrain --env {env}")
+        if meta.get("scene", "") != SCENES.get(env, ""):
+            raise ValueError(f"{path!r} was pretrained on frames of an earlier {env} scene "
+                             f"({meta.get('scene') or 'before ' + SCENES[env]}), so its slots do not describe this "
+                             f"one: pretrain on the current scene with python minizero/slots.py pretrain --env {env}")
     cls, cfg_cls = MODELS[blob["model"]]
     model = cls(cfg_cls(**blob["config"]))
     model.load_state_dict(blob["state_dict"])
-    return model.to(pick_device(device)).eval(), blob.get("meta", {})
+    return model.to(pick_device(device)).eval(), meta
 
 
 class SlotsExtractor:
@@ -427,8 +440,9 @@ class SlotsExtractor:
         self.slots: torch.Tensor | None = None                                 # [B, K, D] from the previous step
 
     @classmethod
-    def from_checkpoint(cls, path: str, device: str = "auto") -> "SlotsExtractor":
-        return cls(load_checkpoint(path)[0], device)
+    def from_checkpoint(cls, path: str, device: str = "auto", env: str | None = None) -> "SlotsExtractor":
+        """The frozen extractor of a checkpoint (checked against env's current frames when env is given)."""
+        return cls(load_checkpoint(path, env=env)[0], device)
 
     def reset(self, indices=None) -> None:
         """Start fresh slots next step: for all entries (None) or only the given batch indices."""

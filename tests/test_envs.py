@@ -23,14 +23,17 @@ _action_for = E.joints_to_action  # normalised ObjectReaching action whose joint
 
 
 def _reach(env, cube: int, max_steps: int = 40):
-    """Scripted controller: IK to a point above cube `cube`, then straight down onto its centre.
-    Returns the (reward, terminated, truncated, info) of the step that ended the episode, or None."""
-    centre, q = env.unwrapped._cube_pos[cube], None
-    for point in (centre + [0.0, 0.0, 0.09], centre):
-        q = E.finger_ik(point, q0=q)                 # descend on the hover pose's elbow branch
-        action = _action_for(q)
-        for _ in range(max_steps):
-            _, reward, terminated, truncated, info = env.step(action)
+    """Scripted controller: along a straight line from the tip to a point above cube `cube` (IK waypoints, 3 steps
+    each, so the finger never sweeps through another cube), then down onto its centre. Returns the (reward,
+    terminated, truncated, info) of the step that ended the episode, or None."""
+    u = env.unwrapped
+    centre, q, tip = u._cube_pos[cube], u.joint_positions(), u.tip_position()
+    hover = centre + [0.0, 0.0, 0.09]
+    waypoints = [tip + (hover - tip) * s for s in np.linspace(0.1, 1.0, 10)] + [centre]
+    for i, point in enumerate(waypoints):
+        q = E.finger_ik(point, q0=q)                 # each waypoint on the previous one's elbow branch
+        for _ in range(3 if i < len(waypoints) - 1 else max_steps):
+            _, reward, terminated, truncated, info = env.step(_action_for(q))
             if terminated or truncated:
                 return reward, terminated, truncated, info
     return None
@@ -132,17 +135,21 @@ def test_forward_kinematics_matches_simulator():
     env.close()
 
 
-def test_every_sampled_cube_position_is_reachable():
+def test_every_sampled_cube_can_be_touched():
+    """CausalWorld's finger hangs from 0.34 m: some far cube centres lie a few mm out of its reach, but every cube
+    of the sampling region can be touched (the nearest fingertip well inside the touch threshold)."""
     rng = np.random.default_rng(0)
     cubes = np.concatenate([E.sample_cube_positions(rng) for _ in range(40)])        # [160, 3]
     # and the far edge of the sampling region, where reaching is hardest
     angles = np.linspace(*E.CUBE_ANGLES, 12)
-    edge = np.stack([E.CUBE_MAX_RADIUS * np.cos(angles), E.CUBE_MAX_RADIUS * np.sin(angles),
-                     np.full(12, E.CUBE_SIZE / 2)], 1)
+    edge = np.stack([E.CUBE_MAX_RADIUS * np.cos(angles), E.CUBE_MAX_RADIUS * np.sin(angles), np.full(12, E.CUBE_Z)], 1)
+    errors = []
     for c in np.concatenate([cubes, edge]):
-        q = E.finger_ik(c)
+        q = E.finger_ik(c, restarts=20)
         assert np.all(q >= E.JOINT_LOW) and np.all(q <= E.JOINT_HIGH)
-        assert np.abs(E.fingertip_position(q) - c).mean() < E.REACH_THRESHOLD / 4, c
+        errors.append(np.abs(E.fingertip_position(q) - c).mean())
+    assert max(errors) < 0.75 * E.REACH_THRESHOLD
+    assert np.mean(np.array(errors) < 1e-3) > 0.6                                   # most centres exactly
 
 
 def test_cubes_do_not_overlap():
@@ -212,18 +219,24 @@ def test_object_reaching_truncates_at_125_steps():
 
 
 def test_object_reaching_masks_cover_each_object():
+    """Mask ids: 0 stage, 1 the moving (green) finger, 2..5 the cubes, 6 and 7 the fixed red and blue fingers."""
     env = make_env("ObjectReaching", size=64)
     for seed in range(4):
         obs, info = env.reset(seed=seed)
-        seg = info["segmentation"]
-        assert set(np.unique(seg)) == {0, 1, 2, 3, 4, 5}                 # floor, finger, 4 cubes
+        seg, px = info["segmentation"], obs.astype(float)
+        assert set(np.unique(seg)) == {0, 1, 2, 3, 4, 5, 6, 7}
         for i in range(4):
-            pixels = obs[seg == 2 + i].astype(float)                       # [n, 3] colours under cube i's mask
+            pixels = px[seg == 2 + i]                                      # [n, 3] colours under cube i's mask
             assert len(pixels) >= 16, "cube too small to see"
             blue = pixels[:, 2] > pixels[:, :2].max(1) + 40
             assert blue.mean() > 0.9 if i == env.unwrapped._target else blue.mean() < 0.1
-        floor = obs[seg == 0].astype(float)
-        assert np.abs(floor - floor.mean(0)).max() < 40                      # nothing coloured left unmasked
+        for sid, channel in ((1, 1), (6, 0), (7, 2)):                     # green, red, blue fingers
+            pixels = px[seg == sid]
+            dominant = pixels[:, channel] > np.delete(pixels, channel, 1).max(1) + 30
+            assert len(pixels) >= 10 and dominant.mean() > 0.6
+        stage = px[seg == 0]
+        saturated = stage.max(1) - stage.min(1) > 100   # no coloured object left unmasked (one cube: ~1 % of it)
+        assert saturated.mean() < 0.004
     env.close()
 
 
@@ -235,22 +248,22 @@ def _blue_cubes(obs, seg) -> int:
 
 @pytest.mark.parametrize("mode", ["cubes", "cubes+finger", "all"])
 def test_object_reaching_randomized_colors_vary_the_look_not_the_masks(mode):
-    """randomize_colors (slot-pretraining data only): the cube colours (and the finger's, and the floor's, as the
-    mode says) change between resets, so the scene no longer holds exactly one blue cube; masks, layout and the
+    """randomize_colors (slot-pretraining data only): the cube colours (and the moving finger's, and the table's, as
+    the mode says) change between resets, so the scene no longer holds exactly one blue cube; masks, layout and the
     seed's reproducibility stay. The default env always looks the same."""
     plain, rand = make_env("ObjectReaching"), make_env("ObjectReaching", randomize_colors=mode)
     floors, fingers, blues, plain_looks = set(), set(), set(), set()
     for seed in range(12):
         obs, info = rand.reset(seed=seed)
         seg = info["segmentation"]
-        assert set(np.unique(seg)) == {0, 1, 2, 3, 4, 5}
-        floors.add(tuple(np.median(obs[seg == 0], 0)))
+        assert set(np.unique(seg)) == {0, 1, 2, 3, 4, 5, 6, 7}
+        floors.add(tuple(np.median(obs[56:, 24:40].reshape(-1, 3), 0)))   # the table in front
         fingers.add(tuple(np.median(obs[seg == 1], 0)))
         blues.add(_blue_cubes(obs, seg))
         base, base_info = plain.reset(seed=seed)
         np.testing.assert_array_equal(seg, base_info["segmentation"])            # same layout, same masks
         assert _blue_cubes(base, base_info["segmentation"]) == 1
-        plain_looks.add((tuple(np.median(base[base_info["segmentation"] == 0], 0)),
+        plain_looks.add((tuple(np.median(base[56:, 24:40].reshape(-1, 3), 0)),
                          tuple(np.median(base[base_info["segmentation"] == 1], 0))))
         if seed < 3:
             again, _ = rand.reset(seed=seed)
@@ -283,7 +296,7 @@ def test_object_reaching_object_states_are_the_simulator_s():
         assert s.shape == (5, 14) and s.dtype == np.float32 and not term
         np.testing.assert_allclose(s[0, 2:5], 10 * u.tip_position(), atol=1e-5)
         np.testing.assert_allclose(s[0, 8:11], u.joint_positions(), atol=1e-5)
-        velocity = np.array([j[1] for j in u._p.getJointStates(u._finger, u._joints)])
+        velocity = u._sim.joint_states()[1][3:6]                             # the moving finger's
         assert np.abs(velocity).max() > 0.1                                   # the finger is moving
         np.testing.assert_allclose(s[0, 11:14], velocity / 10, atol=1e-5)
         np.testing.assert_allclose(s[1:, 2:5], 10 * u._cube_pos, atol=1e-5)
@@ -391,7 +404,7 @@ def test_collect_cli_writes_npz(tmp_path):
                    cwd=Path(__file__).resolve().parents[1])
     data = np.load(out)
     assert data["frames"].shape == (30, 32, 32, 3) and data["masks"].shape == (30, 32, 32)
-    assert data["episode"].shape == (30,) and data["masks"].max() == 5
+    assert data["episode"].shape == (30,) and data["masks"].max() == 7
     bad = subprocess.run([sys.executable, "minizero/envs.py", "collect", "--env", "Shapes2D", "--frames", "5",
                           "--out", str(tmp_path / "x.npz"), "--randomize-colors", "cubes"], capture_output=True,
                          text=True, cwd=Path(__file__).resolve().parents[1])
