@@ -1,6 +1,6 @@
 """Speed of DreamerV3 (sheeprl's implementation, the paper's monolithic model-based baseline) on our envs.
 
-Issue 7 asks for DreamerV3 in the comparison if it trains at a usable speed on 2 CPU cores. This runs
+DreamerV3 belongs in the comparison if it trains at a usable speed on 2 CPU cores. This runs
 sheeprl's own DreamerV3 (size S, its default) on minizero's gymnasium envs, twice per env:
   1. `learning_starts` env steps and no update (start-up and acting cost),
   2. `learning_starts + steps` env steps at `replay_ratio` gradient steps per env step,

@@ -67,22 +67,11 @@ def physics_steps_per_second(u, seconds: float) -> float:
 
 def reaching_success_rate(episodes: int, seed: int = 0) -> dict:
     """Uniform random policy on ObjectReaching, physics only (the outcome does not depend on rendering)."""
-    env = E.ObjectReachingEnv(segmentation=False)
-    rng = np.random.default_rng(seed)
-    success = distractor = 0
-    lengths = []
-    for ep in range(episodes):
-        env.reset(seed=seed + ep)
-        while True:
-            _, hit_target, touched = env._simulate(rng.uniform(-1, 1, 3))
-            if touched or env._t >= env.max_steps:
-                break
-        success += hit_target
-        distractor += touched and not hit_target
-        lengths.append(env._t)
-    env.close()
-    return {"episodes": episodes, "success": success / episodes, "distractor": distractor / episodes,
-            "mean_length": float(np.mean(lengths))}
+    from compare_causalworld import random_policy
+    r = random_policy(episodes, seed)
+    return {"episodes": episodes, "success": float(r["success"].mean()),
+            "distractor": float((~r["success"] & ~r["timeouts"]).mean()), "mean_length": float(r["lengths"].mean()),
+            "median_length": float(np.median(r["lengths"]))}
 
 
 def random_policy_return(name: str, episodes: int = 30) -> dict:
@@ -135,7 +124,7 @@ def main():
         s = reaching_success_rate(args.episodes)
         print(f"\nObjectReaching uniform random policy over {s['episodes']} episodes: success {s['success']:.3f}, "
               f"distractor touched first {s['distractor']:.3f}, timed out {1 - s['success'] - s['distractor']:.3f}, "
-              f"mean length {s['mean_length']:.1f} steps ({time.perf_counter() - t:.0f} s)")
+              f"mean length {s['mean_length']:.1f} steps, median {s['median_length']:.1f} ({time.perf_counter() - t:.0f} s)")
     for name in [n for n in ("BlockLifting", "Shapes2D") if n in args.envs and args.eval_episodes > 0]:
         t = time.perf_counter()
         s = random_policy_return(name, args.eval_episodes)

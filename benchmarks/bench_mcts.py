@@ -5,7 +5,7 @@ for discrete actions (A = 16) and continuous candidates (K = 16, action_dim 3). 
 with the real ObjectZeroNet (K = 5 slots, D = 64, H = 128, heads not zero-initialised so priors and values
 vary) and splits the wall time into the network (initial_inference + every recurrent_fn call) and the rest
 (the tree).
-Issue 5's targets: the tree alone reaches 2.8e5 root-simulations/s at B = 1536, n = 32 (what EZ-V2's C++
+Targets: the tree alone reaches 2.8e5 root-simulations/s at B = 1536, n = 32 (what EZ-V2's C++
 tree does single-threaded), and at B >= 256 the tree costs less than the network.
 
 Each time is the minimum over `repeats` searches after a warm-up (the least disturbed by other jobs).

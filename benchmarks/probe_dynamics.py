@@ -1,5 +1,5 @@
-"""How good is a trained world model along an unroll? A diagnostic for issue 6 (and a start on issue 7's
-world-model metrics).
+"""How good is a trained world model along an unroll? A diagnostic (worldmodel.py has
+C-SWM's ranking metrics).
 
 From the last 3000 replay rows of a train.py checkpoint that have 5 real steps ahead, it unrolls the learned
 dynamics with the actions actually taken and prints, per depth k = 1..5:

@@ -1,4 +1,4 @@
-"""What limits ObjectReaching? One-step search with the true simulator, and what a run's model knows. Issue 6.
+"""What limits ObjectReaching? One-step search with the true simulator, and what a run's model knows.
 
 ObjectReaching's only reward is 1 for touching the blue cube; touching one of the three others first ends the
 episode with 0. So a one-step search whose model knows two things, "this action touches the target" and "this one
@@ -224,8 +224,7 @@ def touch_information(n: int, seed: int = 0, steps: int = 4000) -> dict:
         centre = env._cube_pos[env._target]
         point = centre + rng.uniform(-0.05, 0.05, 3)
         point[2] = max(point[2], 0.012)  # not below the floor
-        for j, q in zip(env._joints, E.finger_ik(point, restarts=2, iters=30, seed=i)):
-            env._p.resetJointState(env._finger, j, q, 0.0)
+        env.set_joint_positions(E.finger_ik(point, restarts=2, iters=30, seed=i))
         obs, info = env._observe(False)
         X.append(oracle_slots(obs[None], info["segmentation"][None], ORACLE_OBJECTS["ObjectReaching"])[0].flatten())
         Y.append(float(np.abs(env.tip_position() - centre).mean() < E.REACH_THRESHOLD))
@@ -268,7 +267,7 @@ def settling(starts: int, steps: int = 8, seed: int = 0) -> np.ndarray:
 
 INPUTS = ("mask", "mask, 2 frames", "mask + 8x8 map", "mask + 16x16 map", "mask + 16x16 map, 2 frames", "slate",
           "slate, 2 frames", "state", "state without velocities", "state without velocities, 2 frames")
-SHIPPED_SLATE = "data/slots/ObjectReaching_slate.pt"
+SHIPPED_SLATE = "data/slots/ObjectReaching-causalworld_slate.pt"
 
 
 def reward_dataset(layouts: int, seed: int = 0, slate: str = SHIPPED_SLATE) -> dict:

@@ -1,4 +1,4 @@
-"""Does the learned Shapes2D reward know the game's rules on states it has not seen? A diagnostic for issue 6.
+"""Does the learned Shapes2D reward know the game's rules on states it has not seen? A diagnostic.
 
 Shapes2D rewards follow two rules: a move into a wall or another object costs -0.1 extra (a bump); pushing an
 object into the cross scores +1 (a goal). A model with these rules right, searched one step deep, plays the

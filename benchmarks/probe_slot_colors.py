@@ -1,14 +1,14 @@
-"""Which objects does a slot model leave in the background's slot? Best IoU per cube colour, a probe for issue 3.
+"""Which objects does a slot model leave in the background's slot? Best IoU per cube colour and per finger.
 
-On ObjectReaching the target cube is blue in every scene and the finger is in every frame; the other cubes'
-colours and counts vary. `slots.py evaluate` gives the best IoU per object *id*, and the ids are cube indices, so
-it cannot say whether the blue cube is the one a model misses. This probe re-scores checkpoints on evaluate's
+On ObjectReaching the target cube is blue in every scene and the fingers are in every frame; the other cubes'
+colours and counts vary. `slots.py evaluate` gives the best IoU per object *id*, and the cube ids are cube indices,
+so it cannot say whether the blue cube is the one a model misses. This probe re-scores checkpoints on evaluate's
 held-out frames (2000 frames, seed 12345, its slot samples) and groups each object's best IoU (over slots, hard
-masks) by what it is: the finger, or the cube colour of envs.COLORS nearest (by cosine) to its mean pixel colour.
-A second line says how much of each part the background's slot (in each frame, the slot owning most floor pixels)
-takes: the floor, the finger's dark links (base, upper link, tip), its light links (middle, lower) and the cubes.
+masks) by what it is: the moving finger (id 1), a fixed finger (ids 6, 7), or the cube colour of envs.COLORS
+nearest (by cosine) to its mean pixel colour. A second line says how much of each part the background's slot (in
+each frame, the slot owning most stage pixels) takes: the stage, the moving finger, the fixed fingers, the cubes.
 
-    python benchmarks/probe_slot_colors.py data/slots/ObjectReaching_slate.pt [more checkpoints]
+    python benchmarks/probe_slot_colors.py data/slots/ObjectReaching-causalworld_slate.pt [more checkpoints]
 """
 import sys
 
@@ -16,20 +16,23 @@ import numpy as np
 import torch
 
 from minizero.common import configure_cpu
-from minizero.envs import COLORS
+from minizero.envs import COLORS, SEG_FINGER, SEG_FIXED
 from minizero.pretrain_slots import load_frames
 from minizero.slots import best_overlaps, grid_masks, load_checkpoint, to_image
 
 
 def object_names(frame: np.ndarray, mask: np.ndarray) -> dict[int, str]:
-    """Object id -> 'finger' (id 1) or the name of the COLORS entry nearest to the mean colour under its mask."""
+    """Object id -> 'finger' (id 1, the moving finger), 'fixed finger' (6, 7) or, for a cube, the name of the COLORS
+    entry nearest to the mean colour under its mask."""
     names = np.array(list(COLORS))
     ref = np.array(list(COLORS.values()))
     ref = ref / np.linalg.norm(ref, axis=1, keepdims=True)
     out = {}
     for i in np.unique(mask):
-        if i == 1:
-            out[1] = "finger"
+        if i == SEG_FINGER:
+            out[int(i)] = "finger"
+        elif i in SEG_FIXED.values():
+            out[int(i)] = "fixed finger"
         elif i > 1:
             rgb = frame[mask == i].astype(float).mean(0)
             out[int(i)] = str(names[np.argmax(ref @ (rgb / (np.linalg.norm(rgb) + 1e-8)))])
@@ -45,7 +48,7 @@ def slot_owners(model, frames: np.ndarray, batch: int = 64) -> np.ndarray:
 
 
 def iou_by_name(owners: np.ndarray, frames: np.ndarray, masks: np.ndarray) -> dict[str, tuple[float, int]]:
-    """Mean best IoU and count per object name (finger, blue, green, ...) of the slots' hard masks `owners`."""
+    """Mean best IoU and count per object name (finger, fixed finger, blue, ...) of the slots' hard masks `owners`."""
     best, present = best_overlaps(torch.as_tensor(masks), torch.as_tensor(owners))
     found: dict[str, list[float]] = {}
     for j in range(len(frames)):
@@ -56,14 +59,14 @@ def iou_by_name(owners: np.ndarray, frames: np.ndarray, masks: np.ndarray) -> di
 
 
 def background_shares(owners: np.ndarray, frames: np.ndarray, masks: np.ndarray) -> dict[str, float]:
-    """Fraction of each part's pixels (floor, finger dark / light links, cubes) whose slot in `owners` is the frame's
-    background slot: the one owning most of its floor pixels. The finger's materials are told apart by brightness."""
+    """Fraction of each part's pixels (stage, moving finger, fixed fingers, cubes) whose slot in `owners` is the
+    frame's background slot: the one owning most of its stage pixels."""
     slots = int(owners.max()) + 1
-    floor_counts = np.stack([np.bincount(o[m == 0], minlength=slots) for o, m in zip(owners, masks)])
-    in_background = owners == floor_counts.argmax(1)[:, None, None]                   # [N, H, W]
-    bright = frames.astype(float).mean(-1) >= 128
-    parts = {"floor": masks == 0, "finger dark": (masks == 1) & ~bright, "finger light": (masks == 1) & bright,
-             "cubes": masks >= 2}
+    stage_counts = np.stack([np.bincount(o[m == 0], minlength=slots) for o, m in zip(owners, masks)])
+    in_background = owners == stage_counts.argmax(1)[:, None, None]                   # [N, H, W]
+    fixed = np.isin(masks, list(SEG_FIXED.values()))
+    parts = {"stage": masks == 0, "finger": masks == SEG_FINGER, "fixed fingers": fixed,
+             "cubes": (masks >= 2) & ~fixed}
     return {k: float(in_background[sel].mean()) for k, sel in parts.items()}
 
 

@@ -1,11 +1,11 @@
-"""Do more Slot Attention iterations at test time segment better? A probe for issue 3 (no training).
+"""Do more Slot Attention iterations at test time segment better? A probe (no training).
 
 Slot Attention is trained with 3 iterations (paper appendix A). The Slot Attention paper reports that more
 iterations at test time can sharpen the masks, so this re-scores shipped checkpoints on the held-out frames of
 `slots.py evaluate` (2000 frames, seed 12345) with 3, 5 and 7 iterations: FG-ARI, mBO and the best IoU per
 object id (1 = the finger).
 
-    python benchmarks/probe_slot_iters.py data/slots/ObjectReaching_slate_cnn_boqsa.pt [more checkpoints]
+    python benchmarks/probe_slot_iters.py data/slots/ObjectReaching-causalworld_slate.pt [more checkpoints]
 """
 import sys
 

@@ -5,7 +5,7 @@ to regress the target cube's pixel centroid (from the simulator's mask): a DeepS
 which is order-invariant, and an MLP over the 16x16 downsampled image for reference. Slots an agent can
 plan with should bring the error well below "predict the mean".
 
-    python benchmarks/probe_slots.py data/slots/ObjectReaching_slate.pt
+    python benchmarks/probe_slots.py data/slots/ObjectReaching-causalworld_slate.pt
 """
 import sys
 
@@ -78,4 +78,4 @@ def main(ckpt):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "data/slots/ObjectReaching_slate.pt")
+    main(sys.argv[1] if len(sys.argv) > 1 else "data/slots/ObjectReaching-causalworld_slate.pt")

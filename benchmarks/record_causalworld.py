@@ -21,8 +21,8 @@ that exact environment, imported from an OCRL checkout, and saves one npz:
 It needs a side venv with CausalWorld (not torch / minizero), see
 data/reference/README.md:
 
-  /work/cwvenv/bin/python benchmarks/record_causalworld.py \
-      --ocrl /work/ocrl --out data/reference/causalworld_target.npz
+  ~/cwvenv/bin/python benchmarks/record_causalworld.py \
+      --ocrl ~/OCRL --out data/reference/causalworld_target.npz
 """
 import argparse
 import json

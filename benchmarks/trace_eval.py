@@ -1,4 +1,4 @@
-"""How do a Shapes2D run's noise-free evaluation episodes end? A diagnostic for issue 6.
+"""How do a Shapes2D run's noise-free evaluation episodes end? A diagnostic.
 
 The noise-free policy is a deterministic function of the state, so once it picks an action that leaves the state
 as it was (a bump, or a move of an object already scored and removed), it repeats it to the time limit. This

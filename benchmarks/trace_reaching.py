@@ -1,4 +1,4 @@
-"""How do an ObjectReaching run's noise-free evaluation episodes end? A diagnostic for issue 6.
+"""How do an ObjectReaching run's noise-free evaluation episodes end? A diagnostic.
 
 A success rate below the random policy's 0.257 means the learned policy does something worse than chance. This
 plays the first N evaluation episodes (seeds 10_000 + i, as selfplay.evaluate) with a checkpoint's noise-free

@@ -1,4 +1,4 @@
-"""Plumbing shared by every module: device choice, CPU settings and atomic file writes (one helper each, STYLE.md 9)."""
+"""Plumbing shared by every module: device choice, CPU settings and atomic file writes (one helper each)."""
 from __future__ import annotations
 
 import os

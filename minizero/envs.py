@@ -5,9 +5,10 @@ and the simulator's ground-truth object masks in info["segmentation"] (uint8 [H,
 one id >= 1 per object, the robot counts as an object), so object discovery can be scored by FG-ARI
 (§3). info["is_success"] says whether the task is solved.
 
-  ObjectReaching  pybullet TriFinger finger must touch the blue cube among 3 distractor cubes
-                  [OCRL envs/cw_envs/target.py, OZ-fork]: Box(3) joint-position targets, frame skip 10,
-                  reward 1 and end on the target, end with 0 on a distractor, 125 steps.
+  ObjectReaching  CausalWorld's TriFinger (pybullet): its moving finger must touch the blue cube among 3
+                  distractor cubes [OCRL envs/cw_envs/target.py, OZ-fork]: Box(3) joint-position targets, frame
+                  skip 10, reward 1 and end on the target, end with 0 on a distractor, 125 steps. The scene is
+                  CausalWorld's and is tested against a recording of it (data/reference/).
   BlockLifting    robosuite Lift, Panda, dense shaped reward, OSC_POSITION, 20 Hz, 125 steps, Box(4).
   Shapes2D        ROCA's Navigation5x5: push 4 shapes into a fixed goal shape, Discrete(16), 100 steps.
 
@@ -90,8 +91,8 @@ TABLE_RGB, WALL_RGB = (0.31, 0.27, 0.25), (0.95, 0.95, 0.95)
 # CausalWorld's viewing camera (render()): 320x240 TinyRenderer image; OCRL resizes it to 64x64, bilinear.
 CAMERA = dict(cameraTargetPosition=(0, 0, 0), distance=0.6, yaw=0, pitch=-60, roll=0, upAxisIndex=2)
 CAMERA_FOV, CAMERA_NEAR, CAMERA_FAR, CAMERA_WH = 60.0, 0.1, 100.0, (320, 240)
-# We render the same view at half that size, then resize as OCRL does: 1.6 grey levels (of 255) off OCRL's frame,
-# mean abs (benchmarks/RESULTS.md), at a quarter of the pixels.
+# We render the same view at half that size, then resize as OCRL does: 1.8 grey levels (of 255) off OCRL's frame,
+# mean abs, at a quarter of the pixels (benchmarks/RESULTS.md; ObjectReachingEnv.ocrl_frame is the exact one).
 RENDER_WH = (160, 120)
 # Segmentation ids: 0 stage and empty pixels, 1 the moving finger (with its base), 2..5 the cubes, 6 and 7 the
 # fixed fingers 0 (red) and 240 (blue).
@@ -217,10 +218,10 @@ def _resize(img: np.ndarray, size: int, nearest: bool = False) -> np.ndarray:
 class ObjectReachingEnv(gym.Env):
     """CausalWorld's TriFinger: finger 120 (green) touches the blue cube among three others; image observation only.
 
-    Physics runs in one pybullet world that is CausalWorld's scene. Frames come from two more worlds that only draw:
-    the background (stage, fixed fingers, the moving finger's base), drawn again only when the fixed fingers moved
-    and kept by their pose, and the foreground (the moving finger's links, lighter meshes, and the cubes), drawn
-    every step; a depth test joins them, pixel by pixel as one render would (ocrl_frame renders the full scene)."""
+    Physics runs in one pybullet world that is CausalWorld's scene. Frames are joined from three more worlds that
+    only draw, each its layer: the stage (drawn once), the fixed fingers with every finger's base (drawn once per
+    pose they stop in, lighter meshes) and the moving finger's links with the cubes (every step, lighter meshes). A
+    per-pixel depth test joins the layers as one render would draw them; ocrl_frame renders the full scene."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
     num_cubes = 4
@@ -251,7 +252,8 @@ class ObjectReachingEnv(gym.Env):
         self._fixed.hide(moving_link)
         self._fg.hide(lambda f, part: not moving_link(f, part))
         self._render_wh = RENDER_WH if size <= RENDER_WH[1] else CAMERA_WH
-        self._backgrounds, self._look = {}, 0    # background renders by (look, fixed fingers' pose)
+        self._look = (FINGER_RGB[MOVING_FINGER], TABLE_RGB)   # the moving finger's and the table's colours
+        self._backgrounds = {}                   # background layers by (look, fixed fingers' pose)
         self._moving = slice(3, 6)               # finger 120's joints among the 9
         self._cube_pos, self._cube_rgb = np.zeros((self.num_cubes, 3)), np.zeros((self.num_cubes, 3))
         self._target, self._t, self._last = 0, 0, None
@@ -311,15 +313,19 @@ class ObjectReachingEnv(gym.Env):
                 self._cube_rgb[i] = colorsys.hsv_to_rgb(rng.random(), rng.uniform(0.6, 1.0), rng.uniform(0.5, 1.0))
 
     def _recolour_finger(self, rgb):
-        for scene in (self._sim, self._fixed, self._fg):
-            for part in ("base", "upper", "middle", "lower"):
-                scene.colour(scene.robot, scene.link[f"{part}_{MOVING_FINGER}"], rgb)
-        self._look += 1
+        rgb = tuple(float(c) for c in rgb)
+        if rgb != self._look[0]:
+            for scene in (self._sim, self._fixed, self._fg):
+                for part in ("base", "upper", "middle", "lower"):
+                    scene.colour(scene.robot, scene.link[f"{part}_{MOVING_FINGER}"], rgb)
+            self._look = (rgb, self._look[1])
 
     def _recolour_table(self, rgb):
-        for scene in (self._sim, self._stage):
-            scene.colour(scene.stage[1], -1, rgb)
-        self._look += 1
+        rgb = tuple(float(c) for c in rgb)
+        if rgb != self._look[1]:
+            for scene in (self._sim, self._stage):
+                scene.colour(scene.stage[1], -1, rgb)
+            self._look = (self._look[0], rgb)
 
     def _simulate(self, action) -> tuple[float, bool, bool]:
         """Advance physics by one env step (frame_skip physics steps of CausalWorld's PD law on all 9 joints, the fixed
@@ -396,13 +402,13 @@ class ObjectReachingEnv(gym.Env):
     def _background(self, q):
         """Stage and fixed fingers at the joint angles q [9], drawn once per look and pose of the fixed fingers
         (they settle in ~7 steps of an episode and stay unless the moving finger pushes them)."""
-        key = (self._look, *np.round(np.r_[q[:3], q[6:]], 3))
+        key, stage = (self._look, *np.round(np.r_[q[:3], q[6:]], 3)), (self._look, "stage")
         if key not in self._backgrounds:
-            if (self._look, "stage") not in self._backgrounds:
-                self._backgrounds = {(self._look, "stage"): self._layer(self._stage)}
             if len(self._backgrounds) > 256:
-                self._backgrounds = {(self._look, "stage"): self._backgrounds[(self._look, "stage")]}
-            self._backgrounds[key] = _over(self._layer(self._fixed, q), self._backgrounds[(self._look, "stage")])
+                self._backgrounds.clear()
+            if stage not in self._backgrounds:
+                self._backgrounds[stage] = self._layer(self._stage)
+            self._backgrounds[key] = _over(self._layer(self._fixed, q), self._backgrounds[stage])
         return self._backgrounds[key]
 
     def _observe(self, success: bool):

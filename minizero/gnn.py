@@ -34,7 +34,7 @@ import torch.nn.functional as F
 
 
 # ----------------------------------------------------------------------------------------------
-# Categorical supports: h-transform and two-hot targets (SPEC §4; MuZero appendix F, EZ-V2)
+# Categorical supports: h-transform and two-hot targets (MuZero appendix F, EZ-V2)
 # ----------------------------------------------------------------------------------------------
 
 H_EPS = 0.001  # the 0.001x term of h (MuZero, EZ-V2)
@@ -185,7 +185,7 @@ class NetConfig:
     head_width: int = 0
     """ObjectZero: node output width of the reward / value / policy head GNNs, the layer that is ReLU'd and summed
     over slots; 0 = slot_dim (OZ-fork, D = 192). With 11-dim oracle slots that is an 11-unit bottleneck, and on
-    ObjectReaching all but 1-4 of its units died (data/results/README.md, session 6)"""
+    ObjectReaching all but 1-4 of its units died (data/results/README.md)"""
     image_size: int = 64
     """Monolithic: observation height = width (a multiple of 16)"""
     in_channels: int = 3
@@ -238,7 +238,7 @@ class NetConfig:
 
 @dataclass
 class NetOutput:
-    """What initial_inference / recurrent_inference return (CONVENTIONS.md)."""
+    """What initial_inference / recurrent_inference return."""
 
     state: torch.Tensor
     """ObjectZero: slots [B, K, D]; Monolithic: latent [B, C, h, w]"""

@@ -19,7 +19,7 @@ Run:
     python minizero/plot.py --results data/results data/results/grid ...   # several folders: their runs merge
     python minizero/plot.py --results data/results --table        # prints the table, draws no figure
 In code: `figure2(load_results("data/results"), "data/fig2.png")`; attention maps of a slots checkpoint:
-`attention_maps("data/slots/ObjectReaching_slate.pt", frames, "maps.png")` (drawn by pretrain_slots.attention_figure).
+`attention_maps("data/slots/ObjectReaching-causalworld_slate.pt", frames, "maps.png")` (drawn by pretrain_slots.attention_figure).
 """
 from __future__ import annotations
 
@@ -35,13 +35,15 @@ import numpy as np
 from minizero.pretrain_slots import attention_figure  # Fig. 3/4 figure: one helper, beside `evaluate`
 
 # Known names first, in the paper's legend order; anything else follows alphabetically.
-ENV_ORDER = ["ObjectReaching", "BlockLifting", "Shapes2D"]
+# "ObjectReaching-earlier-scene" holds the runs made before Object Reaching became CausalWorld's scene (envs.SCENES).
+ENV_ORDER = ["ObjectReaching", "ObjectReaching-earlier-scene", "BlockLifting", "Shapes2D"]
 METHOD_ORDER = ["objectzero", "ez-v2", "dreamerv3", "roca", "ocrl", "oc-ca", "oc-sa"]
 METRICS = {"success_rate": "success rate", "mean_return": "return"}
 # The uniform random policy, measured by `python benchmarks/bench_envs.py` (benchmarks/RESULTS.md): ObjectReaching
 # over 300 episodes (its return is its success: reward 1 for the target, 0 otherwise), the others on the 30 evaluation
 # episodes that train.py and baselines.py use.
-RANDOM_POLICY = {"ObjectReaching": {"success_rate": 0.257, "mean_return": 0.257},
+RANDOM_POLICY = {"ObjectReaching": {"success_rate": 0.260, "mean_return": 0.260},
+                 "ObjectReaching-earlier-scene": {"success_rate": 0.257, "mean_return": 0.257},
                  "BlockLifting": {"success_rate": 0.0, "mean_return": 2.58},
                  "Shapes2D": {"success_rate": 0.067, "mean_return": -1.11}}
 

@@ -7,7 +7,7 @@ held-out FG-ARI / mBO, atomic checkpoints with the config); `evaluate` scores a 
 
 Run (either file works as the entry point):
     python minizero/slots.py pretrain --env ObjectReaching --model slate --minutes 45
-    python minizero/slots.py evaluate --checkpoint data/slots/ObjectReaching_slate.pt
+    python minizero/slots.py evaluate --checkpoint data/slots/ObjectReaching-causalworld_slate.pt
 """
 from __future__ import annotations
 

@@ -101,7 +101,7 @@ def mixed_value_target(td_target: torch.Tensor, search_value: torch.Tensor,
 
 def priority_weights(priorities: torch.Tensor, indices: torch.Tensor, alpha: float, beta: float,
                      clip: tuple[float, float] = (0.1, 1.0)) -> torch.Tensor:
-    """Importance weights of prioritised replay, w = (N P(i))^-beta / max w, clipped to [0.1, 1] (SPEC §7).
+    """Importance weights of prioritised replay, w = (N P(i))^-beta / max w, clipped to [0.1, 1] (EZ-V2).
 
     priorities [N] of the whole buffer (already raised to alpha or not; alpha applied here), indices [B].
     """
@@ -116,7 +116,7 @@ def priority_weights(priorities: torch.Tensor, indices: torch.Tensor, alpha: flo
 # Replay buffer (plumbing). Each finished episode is appended as rows o_0 .. o_T: row t holds the
 # observation (slots for ObjectZero, the image for EZ-V2), the action taken, the reward received,
 # the search's policy target and root value; row T holds only the final observation. The encoder
-# is frozen, so slots are stored once and reanalysis never re-encodes (SPEC §7).
+# is frozen, so slots are stored once and reanalysis never re-encodes.
 # ----------------------------------------------------------------------------------------------
 class Replay:
     def __init__(self, obs_shape, obs_dtype, action_shape, action_dtype, num_targets, cand_shape):

@@ -7,7 +7,7 @@ z the mixed value target of eq. 3 (targets.py) and L_G the consistency loss: MSE
 and encoded next slots for ObjectZero (the encoder is frozen, §4.2), SimSiam negative cosine for EZ-V2.
 
 Run (from the repo root):
-    python minizero/train.py                                   # ObjectReaching, shipped SLATE, CPU preset
+    python minizero/train.py                                   # ObjectReaching, shipped slots, CPU preset
     python minizero/train.py --preset shapes2d --slots oracle  # Shapes2D: beats random after ~23 min
     python minizero/train.py --agent ez-v2                     # monolithic baseline, same loop
     python minizero/train.py --preset paper --device auto      # the paper's sizes (a GPU)
@@ -88,7 +88,7 @@ class Config:
     """adam | adamw | sgd (EZ-V2/OZ-fork: SGD momentum 0.9, wd 1e-4, 1% warm-up). adam adds the weight decay to
     the gradient, and Adam's step is nearly the same size whatever the gradient's scale: where the data's gradient is
     weaker than wd * w, each weight shrinks by ~lr per update. adamw decays weights apart from the step. Adam's decay
-    erased the ObjectReaching heads; on Shapes2D adamw learned less (data/results/README.md, session 6)."""
+    erased the ObjectReaching heads; on Shapes2D adamw learned less (data/results/README.md)."""
     lr: float = 3e-4
     """Learning rate (OZ-fork SGD: 0.2; Block Lifting 0.02; Adam: 3e-4)."""
     weight_decay: float = 1e-4
@@ -119,7 +119,7 @@ class Config:
     priority_reward: float = 0.0
     """A sample's priority is |v - z| at its first step plus this times its unroll's largest reward error
     |r_hat_k - r_k|; 0 = EZ-V2's value error alone. On Object Reaching state slots 1 made no difference over 4 seeds
-    (0.63 +- 0.25 vs 0.65 +- 0.26 at 30k): a failing run lacks rewarded steps, which no weighting adds (session 19)."""
+    (0.63 +- 0.25 vs 0.65 +- 0.26 at 30k): a failing run lacks rewarded steps, which no weighting adds."""
     value_max: float = 299.0
     """Value support: 51 bins over h(-value_max)..h(value_max) (EZ-V2 DMC: 299)."""
     zero_init_heads: bool = True
@@ -133,9 +133,8 @@ class Config:
     frame_stack: int = 1
     """Observations per state, oldest first (selfplay.Observer): slots [K, n*D] | images with 3n channels. 1 = the
     paper's single frame (OZ-fork oc_cw.yaml n_stack 1; its EZ-V2 CausalWorld baseline, cw.yaml, stacks 3 frames).
-    Object Reaching's finger needs ~8 env steps to settle on a joint target, so where it goes next depends on its
-    velocity, which one frame does not show; yet 2 frames of mask slots did not learn it (data/results/README.md,
-    session 7)."""
+    Object Reaching's finger needs several env steps to settle on a joint target, so where it goes next depends on
+    its velocity, which one frame does not show."""
     stack_dynamics: str = "all"
     """ObjectZero with --frame-stack n > 1: all (the dynamics predicts every frame of each slot, the older ones
     copies of the state's; consistency over all) | newest (the older frames are shifted along from the state and
@@ -179,7 +178,7 @@ class Config:
 PRESETS = {
     "cpu": {},
     # The CPU recipe that beats random on random-layout Shapes2D after ~23 min (24k env steps; data/results/
-    # README.md, session 4). Its key setting is the low replay ratio: the reward model must see many distinct
+    # README.md). Its key setting is the low replay ratio: the reward model must see many distinct
     # transitions (~10-20k) before it knows the bump and goal rules on new layouts, and on a CPU an update costs
     # ~45 env steps.
     "shapes2d": dict(env="Shapes2D", value_max=5.0, zero_init_heads=False, lr=1e-3, start_mix_step=20_000,
@@ -192,8 +191,8 @@ PRESETS = {
 AGENTS = ("objectzero", "ez-v2")
 # The best shipped slot extractor per env (data/slots/README.md). The paper uses DINOSAUR for Block Lifting;
 # ours has not separated objects yet, so Block Lifting falls back to SLATE.
-SHIPPED_SLOTS = {"ObjectReaching": "data/slots/ObjectReaching_slate.pt", "Shapes2D": "data/slots/Shapes2D_slate_cnn.pt",
-                 "BlockLifting": "data/slots/BlockLifting_slate.pt"}
+SHIPPED_SLOTS = {"ObjectReaching": "data/slots/ObjectReaching-causalworld_slate.pt",
+                 "Shapes2D": "data/slots/Shapes2D_slate_cnn.pt", "BlockLifting": "data/slots/BlockLifting_slate.pt"}
 
 
 def parse_config(argv: list[str]) -> Config:

@@ -1,4 +1,4 @@
-"""World-model quality, beyond the paper (issue 7): how far ahead does the learned dynamics see?
+"""World-model quality, beyond the paper: how far ahead does the learned dynamics see?
 
 C-SWM's ranking metrics (Kipf et al. 2020, §4.2). From the encoded state z_t of a held-out random-policy
 trajectory, unroll the learned dynamics k steps with the actions actually taken, and rank the prediction
@@ -14,10 +14,9 @@ model predicts its own state, not which space is easier. Learned slots keep thei
 (pre-initialisation, §4.1), not across episodes: a prediction is ranked against other episodes' states in
 whatever order their slots came out, as C-SWM's latent ranking does.
 
-    python minizero/worldmodel.py runs/OR_oz_s0_v1/checkpoint.pt runs/OR_ez_s0_v1/checkpoint.pt
-    python minizero/worldmodel.py data/results/ObjectReaching/objectzero_cpu_v1/net.pt --episodes 16 --steps 1 5 10
-    python minizero/worldmodel.py runs/OR_oz_s0_v1/checkpoint.pt --export data/results/ObjectReaching/objectzero_cpu_v1/net.pt \
-        --slots-checkpoint data/slots/ObjectReaching_slate.pt
+    python minizero/worldmodel.py runs/ObjectReaching_objectzero_s0/checkpoint.pt runs/ObjectReaching_ez-v2_s0/checkpoint.pt
+    python minizero/worldmodel.py runs/ObjectReaching_objectzero_s0/checkpoint.pt --episodes 16 --steps 1 5 10
+    python minizero/worldmodel.py runs/ObjectReaching_objectzero_s0/checkpoint.pt --export runs/objectzero_net.pt
 Checkpoints: a train.py checkpoint, or the net-only file `export` writes (small enough to commit).
 """
 from __future__ import annotations

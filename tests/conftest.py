@@ -17,7 +17,8 @@ def slots_ckpt(tmp_path_factory):
     made = {}
 
     def get(env):
-        path = os.path.join(ROOT, "data", "slots", f"{env}_slate.pt")
+        from minizero.train import SHIPPED_SLOTS
+        path = os.path.join(ROOT, SHIPPED_SLOTS[env])
         if os.path.exists(path):
             return path
         if env not in made:

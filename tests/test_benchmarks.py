@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from minizero.envs import DIRECTIONS, GRID, make_env
+from minizero.train import SHIPPED_SLOTS
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
@@ -140,8 +141,7 @@ def test_greedy_planners_take_a_touch_of_the_target_and_the_safe_one_avoids_dist
     env.reset(seed=0)
     for cube, want_safe, want_greedy in [(u._target, 2, 2), ((u._target + 1) % 4, 0, 1)]:
         centre = u._cube_pos[cube]
-        for j, q in zip(u._joints, E.finger_ik(centre + [0.0, 0.0, 0.01])):  # the tip just above this cube
-            u._p.resetJointState(u._finger, j, q, 0.0)
+        u.set_joint_positions(E.finger_ik(centre + [0.0, 0.0, 0.01]))        # the tip just above this cube
         down = E.joints_to_action(E.finger_ik(centre))
         away = E.joints_to_action(u.joint_positions() + [0.0, 0.0, 0.3])  # bend away from the floor
         cands = np.stack([down, away] if cube != u._target else [away, down])
@@ -274,18 +274,19 @@ def test_trace_reaching_counts_every_episode_once_and_refuses_other_runs(tiny_ch
 
 @pytest.fixture(scope="module")
 def tiny_slate_reaching_checkpoint(tmp_path_factory):
-    """A tiny ObjectReaching run on the shipped SLATE slots, whose first slots per episode are random draws."""
+    """A tiny ObjectReaching run on the shipped SLATE slots."""
     return tiny_reaching_run(tmp_path_factory.mktemp("or_slate"), [])
 
 
-def test_trace_reaching_of_slate_slots_repeats_for_a_seed_and_moves_with_it(tiny_slate_reaching_checkpoint):
-    """SLATE's first slots of an episode are drawn from torch's generator: the seed fixes the draws, so one seed
-    gives one trace, and another seed another trace (the policy sees other slots)."""
+def test_trace_reaching_of_slate_slots_repeats_for_a_seed(tiny_slate_reaching_checkpoint):
+    """The trace of a run is a function of its seed: one seed gives one trace. The shipped slots start every
+    episode from learned slots (nothing drawn) and the evaluation episodes are fixed, so another seed gives the same
+    trace too: a difference would be randomness the trace does not control."""
     import trace_reaching
 
     first, again, other = (trace_reaching.trace(tiny_slate_reaching_checkpoint, 2, seed=s) for s in (0, 0, 1))
-    assert first == again
-    assert [r["action_std"] for r in first] != [r["action_std"] for r in other]
+    assert first == again == other
+    assert all(0.0 < r["action_std"] <= 1.0 for r in first)
 
 
 def test_trace_reaching_outcomes_agree_with_the_touch_rule():
@@ -328,12 +329,13 @@ def test_slot_draws_move_sampled_slots_only_and_matching_ignores_slot_order():
 
 def test_slot_iters_at_the_trained_three_iterations_give_the_shipped_metrics():
     """At 3 iterations the probe scores a checkpoint exactly as `slots.py evaluate` did (its metrics JSON): same
-    frames, same slot samples. The learned-start BO-QSA checkpoint draws nothing, so its numbers are exact."""
+    frames, same slot samples. The shipped checkpoint has learned starting slots and draws nothing, so its numbers
+    are exact."""
     import json
 
     import probe_slot_iters
 
-    path = os.path.join(ROOT, "data", "slots", "ObjectReaching_slate_boqsa.pt")
+    path = os.path.join(ROOT, SHIPPED_SLOTS["ObjectReaching"])
     shipped = json.load(open(path.replace(".pt", "_metrics.json")))
     (three, five) = probe_slot_iters.scores(path, (3, 5))
     assert three["fg_ari"] == pytest.approx(shipped["fg_ari"], abs=1e-4)
@@ -342,8 +344,9 @@ def test_slot_iters_at_the_trained_three_iterations_give_the_shipped_metrics():
 
 
 def test_slot_colors_names_the_target_blue_and_matches_evaluate_s_finger_iou():
-    """Each held-out scene has one blue cube (the target) and one finger; the probe's finger IoU is evaluate's id-1
-    IoU (the BO-QSA checkpoint draws no slots, so it is exact), and names come from the pixels, not the ids."""
+    """Each held-out scene has one blue cube (the target), the moving finger and the two fixed ones; the probe's
+    finger IoU is evaluate's id-1 IoU (the shipped checkpoint draws no slots, so it is exact), and cube names come
+    from the pixels, not the ids."""
     import json
 
     import probe_slot_colors
@@ -352,19 +355,18 @@ def test_slot_colors_names_the_target_blue_and_matches_evaluate_s_finger_iou():
     obs, info = env.reset(seed=3)
     names = probe_slot_colors.object_names(obs, info["segmentation"])
     env.close()
-    assert names[1] == "finger" and names[info["target_id"]] == "blue" and sorted(names) == [1, 2, 3, 4, 5]
-    assert list(names.values()).count("blue") == 1 and set(names.values()) <= {"finger", "blue", "green", "red", "yellow"}
-    path = os.path.join(ROOT, "data", "slots", "ObjectReaching_slate_boqsa.pt")
+    assert names[1] == "finger" and names[info["target_id"]] == "blue" and sorted(names) == [1, 2, 3, 4, 5, 6, 7]
+    assert list(names.values()).count("blue") == 1 and list(names.values()).count("fixed finger") == 2
+    assert set(names.values()) <= {"finger", "fixed finger", "blue", "green", "red", "yellow"}
+    path = os.path.join(ROOT, SHIPPED_SLOTS["ObjectReaching"])
     shipped = json.load(open(path.replace(".pt", "_metrics.json")))
     owners, frames, masks = probe_slot_colors.heldout_owners(path)
     scores = probe_slot_colors.iou_by_name(owners, frames, masks)
-    assert scores["blue"][1] == scores["finger"][1] == 2000
+    assert scores["finger"][1] == 2000 and scores["blue"][1] >= 1950     # the finger hides the blue cube in a few
     assert scores["finger"][0] == pytest.approx(shipped["best_iou_by_id"]["1"], abs=1e-3)
-    # the token BO-QSA model gives the finger a slot of its own (best IoU 0.42), the default leaves it in the
-    # background's (0.07): the share of finger pixels in each frame's background slot tells them apart
-    default = probe_slot_colors.load_checkpoint(os.path.join(ROOT, "data", "slots", "ObjectReaching_slate.pt"))[0]
-    for name, own, low, high in (("boqsa", owners[:64], 0.0, 0.4),
-                                 ("default", probe_slot_colors.slot_owners(default, frames[:64]), 0.8, 1.0)):
-        shares = probe_slot_colors.background_shares(own, frames[:64], masks[:64])
-        assert shares["floor"] > 0.8, (name, shares)
-        assert low <= shares["finger dark"] <= high and low <= shares["finger light"] <= high, (name, shares)
+    # background shares: one slot owning everything puts every part in the background's slot; a perfect
+    # segmentation (slot = object id) puts only the stage there
+    everything = probe_slot_colors.background_shares(np.zeros_like(masks[:16]), frames[:16], masks[:16])
+    perfect = probe_slot_colors.background_shares(masks[:16].astype(np.int64), frames[:16], masks[:16])
+    assert set(everything.values()) == {1.0}
+    assert perfect == {"stage": 1.0, "finger": 0.0, "fixed fingers": 0.0, "cubes": 0.0}

@@ -1,4 +1,4 @@
-"""Properties of the batched Gumbel search (SPEC §8, mctx's tests), on random inputs over several seeds."""
+"""Properties of the batched Gumbel search (mctx's tests), on random inputs over several seeds."""
 import math
 
 import pytest
@@ -166,7 +166,7 @@ def test_deterministic_without_noise_and_reproducible_with_a_seed(seed):
 
 
 def test_each_call_draws_fresh_noise():
-    """LightZero's Gumbel tree reuses one seeded noise every search (SPEC §5); ours advances the generator."""
+    """LightZero's Gumbel tree reuses one seeded noise every search; ours advances the generator."""
     model, states, _, _ = make_problem(0, B=32, A=8)
     gen = torch.Generator().manual_seed(0)
     a = gumbel_search(model.root(states), model, 8, 4, generator=gen)

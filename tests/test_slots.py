@@ -244,6 +244,23 @@ def test_checkpoint_roundtrip_and_errors(tmp_path, data):
         SlotsExtractor.from_checkpoint(str(tmp_path / "foreign.pt"))
 
 
+def test_a_checkpoint_of_another_env_or_scene_is_refused_for_an_agent(tmp_path):
+    """Slots describe the frames they were pretrained on: an agent's env must match the checkpoint's, and for an
+    env whose look has changed (envs.SCENES) so must the scene; scoring (no env given) still loads any of them."""
+    from minizero.envs import SCENES
+    model = SLATE(TINY_SLATE).eval()
+    for name, meta in (("now", {"env": "ObjectReaching", "scene": SCENES["ObjectReaching"]}),
+                       ("earlier", {"env": "ObjectReaching"}), ("other", {"env": "Shapes2D", "scene": ""})):
+        save_checkpoint(str(tmp_path / f"{name}.pt"), model, meta)
+    assert SlotsExtractor.from_checkpoint(str(tmp_path / "now.pt"), "cpu", env="ObjectReaching").num_slots == 4
+    with pytest.raises(ValueError, match="earlier ObjectReaching scene.*slots.py pretrain --env ObjectReaching"):
+        SlotsExtractor.from_checkpoint(str(tmp_path / "earlier.pt"), "cpu", env="ObjectReaching")
+    with pytest.raises(ValueError, match="pretrained on Shapes2D frames, not ObjectReaching"):
+        load_checkpoint(str(tmp_path / "other.pt"), env="ObjectReaching")
+    assert load_checkpoint(str(tmp_path / "other.pt"), env="Shapes2D")[1]["env"] == "Shapes2D"
+    assert load_checkpoint(str(tmp_path / "earlier.pt"))[1] == {"env": "ObjectReaching"}
+
+
 def test_pretrain_and_evaluate_entry_points(tmp_path):
     """The CLI path end to end on a synthetic npz: a few steps, a checkpoint + CSV, then evaluate."""
     frames = tmp_path / "frames.npz"
