@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from minizero.envs import DIRECTIONS, GRID, make_env
+from minizero.slots import DEFAULT_SLOTS
 from minizero.train import SHIPPED_SLOTS
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -234,7 +235,7 @@ def test_reward_dataset_lines_up_its_inputs_and_the_fit_learns_a_learnable_label
     torch.testing.assert_close(d["state without velocities"], d["state"][..., :11])
     torch.testing.assert_close(d["state without velocities, 2 frames"][..., 11:], d["state"][..., :11])
     assert not torch.equal(d["state without velocities, 2 frames"][:, 0, :11], d["state"][:, 0, :11])  # it moved
-    assert d["slate"].shape == (6, 6, 64) and torch.isfinite(d["slate"]).all()
+    assert d["slate"].shape == (6, DEFAULT_SLOTS["ObjectReaching"], 64) and torch.isfinite(d["slate"]).all()
     torch.testing.assert_close(d["slate, 2 frames"][..., 64:], d["slate"])      # the previous frame's slots first
     assert not torch.equal(d["slate, 2 frames"][..., :64], d["slate"])
     assert d["slate_checkpoint"] == probe_reaching.SHIPPED_SLATE
