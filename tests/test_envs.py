@@ -1,4 +1,5 @@
 """Tests of minizero/envs.py: gymnasium API, seeding, task rules driven by scripted controllers, masks."""
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -417,3 +418,26 @@ def test_object_reaching_prints_nothing_to_stdout():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout == "done\n"
+
+
+def test_pd_torque_is_causalworld_s_law_on_every_finger():
+    """tau = clip(clip(kp (q* - q) - kv qd, +-0.36) - ksafe qd, +-0.36), the same gains on each finger's 3 joints."""
+    q_target, q, qd = np.zeros(9), np.full(9, -0.01), np.tile([1.0, -2.0, 3.0], 3)
+    tau = E.pd_torque(q_target, q, qd).reshape(3, 3)
+    inner = np.clip(10 * 0.01 - np.array([0.1, 0.3, 0.001]) * [1.0, -2.0, 3.0], -0.36, 0.36)
+    expected = np.clip(inner - np.array([0.08, 0.08, 0.04]) * [1.0, -2.0, 3.0], -0.36, 0.36)
+    np.testing.assert_allclose(tau, np.tile(expected, (3, 1)))
+    assert np.abs(E.pd_torque(np.full(9, 3.0), np.zeros(9), np.zeros(9))).max() == 0.36      # the motor limit
+
+
+def test_light_render_meshes_keep_each_finger_mesh_s_shape():
+    """The render-only meshes (vertex clustering on 4 mm cells) have far fewer triangles, no vertex moved out of its
+    4 mm cell's reach, and the same extent; a tiny cell keeps the mesh as it is."""
+    from minizero import finger
+    tri = finger.read_stl(os.path.join(finger.ASSETS, "middle_link.stl"))                 # [T, 3, 3]
+    light = finger.cluster_vertices(tri, 0.004)
+    assert len(light) < len(tri) / 3
+    lo, hi = tri.reshape(-1, 3).min(0), tri.reshape(-1, 3).max(0)
+    np.testing.assert_allclose(light.reshape(-1, 3).min(0), lo, atol=0.004)
+    np.testing.assert_allclose(light.reshape(-1, 3).max(0), hi, atol=0.004)
+    assert len(finger.cluster_vertices(tri, 1e-7)) == len(np.unique(np.sort(tri.reshape(len(tri), -1), 1), axis=0))
