@@ -65,7 +65,11 @@ class PretrainArgs:
     minutes: float = 45.0
     """stop after this much wall time (0 = no limit)"""
     batch_size: int = 32
-    """batch size (paper 32 SLATE)"""
+    """batch size (paper 32 SLATE); with seq_len > 1, sequences per batch"""
+    seq_len: int = 1
+    """frames per training sample: 1 = single images (paper); T > 1 = T consecutive frames of one episode, each
+    frame's Slot Attention starting from the previous frame's slots (as SAVi and STEVE train, and as the agent's
+    extractor runs), the loss averaged over the T frames"""
     lr_dvae: float = 3e-4
     """dVAE learning rate (paper 3e-4)"""
     lr_encoder: float = 1e-4
@@ -116,6 +120,11 @@ def load_frames(env: str, frames: int, seed: int, path: str = "", randomize_colo
     np.savez_compressed(path + ".tmp.npz", **data)
     os.replace(path + ".tmp.npz", path)
     return data
+
+
+def window_starts(episode: torch.Tensor, T: int) -> torch.Tensor:
+    """Indices i where frames i .. i+T-1 all belong to one episode (frames of an episode are consecutive)."""
+    return torch.nonzero(episode[:len(episode) - T + 1] == episode[T - 1:]).flatten()
 
 
 def build_model(args: PretrainArgs, image_size: int) -> nn.Module:
@@ -178,6 +187,11 @@ def pretrain(args: PretrainArgs) -> str:
     episodes = data["episode"]
     val = episodes >= np.quantile(episodes, 0.95)                              # last 5% of episodes held out
     train_frames = torch.as_tensor(data["frames"][~val])
+    train_episode = torch.as_tensor(data["episode"][~val])
+    if args.seq_len < 1:
+        raise ValueError(f"seq_len must be >= 1, got {args.seq_len}")
+    T = args.seq_len
+    starts = window_starts(train_episode, T)
     val_frames, val_masks = data["frames"][val][:512], data["masks"][val][:512]
     first, offset = 1, 0.0
     if args.resume:                                                            # continue a run: weights + step count
@@ -194,6 +208,14 @@ def pretrain(args: PretrainArgs) -> str:
     start = time.time()
     gen = torch.Generator().manual_seed(args.seed)
     batch = lambda: to_image(train_frames[torch.randint(len(train_frames), (args.batch_size,), generator=gen)]).to(device)
+
+    def sequence_loss():                                                       # T frames, slots carried over
+        idx = starts[torch.randint(len(starts), (args.batch_size,), generator=gen)]
+        slots, outs = None, []
+        for t in range(T):
+            outs.append(model(to_image(train_frames[idx + t]).to(device), tau=tau, slots=slots))
+            slots = outs[-1]["slots"]
+        return {k: sum(o[k] for o in outs) / T for k in ("loss", "mse", "ce") if k in outs[0]}
 
     if isinstance(model, DINOSAUR) and model.cfg.backbone == "patch_ae" and not args.resume:     # stage 1: the stand-in backbone
         ae = model.backbone.requires_grad_(True).train()
@@ -214,7 +236,7 @@ def pretrain(args: PretrainArgs) -> str:
     from minizero.envs import SCENES
     meta = {"env": args.env, "scene": SCENES.get(args.env, ""), "args": asdict(args),
             "dataset_frames": int(len(train_frames)), "steps": 0}
-    fields = ["step", "seconds", "loss", "mse", "ce", "tau", "lr_encoder", "val_fg_ari", "val_mbo"]
+    fields = ["step", "seconds", "loss", "mse", "ce", "tau", "lr_encoder", "val_fg_ari", "val_mbo", "val_robot_iou"]
     if not (args.resume and os.path.isfile(log_path)):
         with open(log_path, "w", newline="") as f:
             csv.writer(f).writerow(fields)
@@ -226,7 +248,7 @@ def pretrain(args: PretrainArgs) -> str:
         for g in opt.param_groups:
             warm = 1.0 if g["name"] == "dvae" else min(1.0, step / max(args.warmup_steps, 1))
             g["lr"] = base[g["name"]] * warm * decay
-        out_ = model(batch(), tau=tau)
+        out_ = model(batch(), tau=tau) if T == 1 else sequence_loss()
         opt.zero_grad()
         out_["loss"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip, norm_type="inf")
@@ -236,10 +258,11 @@ def pretrain(args: PretrainArgs) -> str:
         if step % 50 == 0 or done or step % args.eval_every == 0:
             row = {"step": step, "seconds": round(offset + elapsed, 1), "loss": out_["loss"].item(), "mse": out_["mse"].item(),
                    "ce": float(out_.get("ce", torch.zeros(())).item()), "tau": round(tau, 4), "lr_encoder": lr_of(opt, "encoder"),
-                   "val_fg_ari": "", "val_mbo": ""}
+                   "val_fg_ari": "", "val_mbo": "", "val_robot_iou": ""}
             if step % args.eval_every == 0 or done:
                 metrics = discovery_metrics(model, val_frames, val_masks)
                 row["val_fg_ari"], row["val_mbo"] = round(metrics["fg_ari"], 4), round(metrics["mbo"], 4)
+                row["val_robot_iou"] = metrics["best_iou_by_id"].get(1, "")
                 meta.update(steps=step, seconds=round(offset + elapsed), **{f"val_{k}": v for k, v in metrics.items()})
                 save_checkpoint(out, model, meta)
                 bar.set_postfix(loss=f"{row['loss']:.1f}", fg_ari=row["val_fg_ari"])

@@ -223,15 +223,16 @@ class SLATE(nn.Module):
         slots, attn = self.slot_attention(inputs, slots)
         return slots, attn
 
-    def forward(self, image: torch.Tensor, tau: float = 1.0) -> dict:
-        """Training pass: loss = dVAE MSE (summed per image) + token cross-entropy (summed per image)."""
+    def forward(self, image: torch.Tensor, tau: float = 1.0, slots: torch.Tensor | None = None) -> dict:
+        """Training pass: loss = dVAE MSE (summed per image) + token cross-entropy (summed per image). slots: the
+        previous frame's slots to start Slot Attention from (None = fresh)."""
         B = image.shape[0]
         logits = F.log_softmax(self.dvae.encoder(image), dim=1)                 # [B, V, h, w]
         noisy = logits - torch.empty_like(logits).exponential_().log()         # + Gumbel(0, 1) noise, shared below
         recon = self.dvae.decoder((noisy / tau).softmax(1))                     # relaxed sample -> [B, 3, H, W]
         mse = ((image - recon) ** 2).sum() / B
         z_hard = F.one_hot(noisy.argmax(1).flatten(1), self.cfg.vocab_size).float()  # hard sample, no grad [B, N, V]
-        slots, attn = self.encode(image, z_hard=z_hard)
+        slots, attn = self.encode(image, slots, z_hard=z_hard)
         emb = self.dictionary(z_hard)                                           # [B, N, d]
         tgt = torch.cat([self.bos.expand(B, -1, -1), emb[:, :-1]], 1) + self.pos  # teacher forcing, shifted by one
         memory = self.slot_proj(slots)                                          # [B, K, d]
@@ -377,9 +378,9 @@ class DINOSAUR(nn.Module):
         slots, _ = self.slot_attention(self.slot_inputs(image, self.features(image)), slots)
         return slots, self.decode(slots)[1]
 
-    def forward(self, image, tau: float = 1.0) -> dict:
+    def forward(self, image, tau: float = 1.0, slots: torch.Tensor | None = None) -> dict:
         target = self.features(image)
-        slots, _ = self.slot_attention(self.slot_inputs(image, target), None)
+        slots, _ = self.slot_attention(self.slot_inputs(image, target), slots)
         recon, alpha = self.decode(slots)
         mse = F.mse_loss(recon, target)
         return {"loss": mse, "mse": mse, "slots": slots, "masks": alpha}

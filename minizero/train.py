@@ -17,6 +17,7 @@ the learned model, batched self-play, evaluation) is in selfplay.py.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import random
@@ -147,6 +148,12 @@ class Config:
     """Continuous: sigma multiplier of the wide root candidates (EZ-V2 std_magnification: 3)."""
     w_reward: float = 1.0
     """lambda_1 of eq. 1."""
+    policy_loss: str = "improved"
+    """Continuous actions: improved (cross-entropy to the search's improved policy over the root candidates,
+    EZ-V2's full loss) | best (-log pi of the action the search chose, EZ-V2's loss for action_dim > 1)."""
+    root_noise: bool = True
+    """Continuous actions: Gumbel noise at the search's root in self-play and reanalysis (EZ-V2 explores by its
+    wide candidates alone)."""
     w_policy: float = 1.0
     """lambda_2 of eq. 1."""
     w_value: float = 0.25
@@ -235,6 +242,8 @@ def validate(cfg: Config) -> Config:
         raise ValueError(f"--reward-from {cfg.reward_from!r} is not known; choose next or transition")
     if cfg.reward_from == "transition" and cfg.agent != "objectzero":
         raise ValueError("--reward-from transition needs --agent objectzero (the EZ-V2 net reads r from s')")
+    if cfg.policy_loss not in ("improved", "best"):
+        raise ValueError(f"--policy-loss {cfg.policy_loss!r} is not known; choose improved or best")
     if cfg.eval_only and not cfg.resume:
         raise ValueError("--eval-only evaluates an existing checkpoint: add --resume and its --run-dir")
     if not cfg.run_dir:
@@ -280,8 +289,9 @@ def scale_grad(x: torch.Tensor, scale: float) -> torch.Tensor:
     return x * scale + x.detach() * (1 - scale)
 
 
-def make_targets(replay: targets.Replay, idx, target_net, cfg: Config, update: int, gen, device):
+def make_targets(replay: targets.Replay, idx, target_net, cfg: Config, update: int, gen, device, phases=None):
     """Value, policy and reward targets for the unroll of every sampled row (eq. 3)."""
+    phases = phases or no_phase  # defined with the learner step below
     D, U = replay.data, cfg.num_unroll
     end = D["episode_end"][idx]
     rows, state_mask = targets.unroll_rows(idx, end, U)  # [B, U+1]
@@ -294,8 +304,10 @@ def make_targets(replay: targets.Replay, idx, target_net, cfg: Config, update: i
             return target_net.initial_inference(D["obs"][r.flatten()].to(device)).value.reshape(r.shape).cpu()
 
     terminated = D["terminated"][idx]
-    z = targets.td_targets_for_unroll(rows, end, terminated, D["reward"], values_table, cfg.td_steps, cfg.discount)
+    with phases("value targets"):
+        z = targets.td_targets_for_unroll(rows, end, terminated, D["reward"], values_table, cfg.td_steps, cfg.discount)
     policy, cands = D["policy"][rows].clone(), D["candidates"][rows].clone()  # [B, U+1, M], [B, U+1, M, act]
+    best = D["action"][rows].clone()  # the action the search chose (self-play's, or the reanalysis search's)
     # Reanalysis: a fresh search with the target net re-makes the policy targets of reanalyze_fraction of the
     # batch (EZ's policy reanalysis, from the first update), stale samples first; eq. 3 gives the stale ones
     # (after T1, older than T2) its search value as value target too.
@@ -304,15 +316,17 @@ def make_targets(replay: targets.Replay, idx, target_net, cfg: Config, update: i
     re = order[: int(cfg.reanalyze_fraction * len(idx))]
     if len(re):
         r = rows[re]  # [S, U+1]
-        out = run_search(target_net, D["obs"][r.flatten()].to(device), cfg, evaluation=False, gen=gen)
+        with phases("reanalysis"):
+            out = run_search(target_net, D["obs"][r.flatten()].to(device), cfg, evaluation=False, gen=gen)
         sv = out.search_value.reshape(r.shape).cpu()
         absorbing = (r == end[re, None]) & terminated[re, None]  # a terminal state's value is 0
         z[re] = torch.where(use_td[re, None], z[re], torch.where(absorbing, torch.zeros_like(sv), sv))
         policy[re] = out.action_weights.reshape(*r.shape, -1).cpu()
         if out.candidates is not None:
             cands[re] = out.candidates.reshape(*r.shape, *out.candidates.shape[1:]).cpu()
+            best[re] = out.continuous_action.reshape(*r.shape, -1).cpu()
     return dict(rows=rows, state_mask=state_mask, policy_mask=policy_mask, value=z, policy=policy,
-                candidates=cands, reanalysed=len(re))
+                candidates=cands, best=best, reanalysed=len(re))
 
 
 def unroll_loss(net, replay: targets.Replay, idx, weights, tg: dict, cfg: Config, device):
@@ -341,8 +355,12 @@ def unroll_loss(net, replay: targets.Replay, idx, weights, tg: dict, cfg: Config
         terms["value"] += -(v_target * F.log_softmax(out.value_logits, -1)).sum(-1) * m_state[:, k]
         if c.continuous:
             mu, sigma = out.policy
-            logp = gnn.squashed_normal_log_prob(mu[:, None], sigma[:, None], cands[:, k])  # [B, M]
-            terms["policy"] += -(pi[:, k] * logp).sum(-1) * m_pol[:, k]
+            if cfg.policy_loss == "best":  # EZ-V2 (action_dim > 1): the chosen action, kept inside tanh's range
+                a = tg["best"][:, k].to(device).clamp(-0.999, 0.999)
+                terms["policy"] += -gnn.squashed_normal_log_prob(mu, sigma, a) * m_pol[:, k]
+            else:
+                logp = gnn.squashed_normal_log_prob(mu[:, None], sigma[:, None], cands[:, k])  # [B, M]
+                terms["policy"] += -(pi[:, k] * logp).sum(-1) * m_pol[:, k]
             terms["entropy"] += -gnn.squashed_normal_entropy(mu, sigma) * m_pol[:, k]
         else:
             terms["policy"] += -(pi[:, k] * F.log_softmax(out.policy, -1)).sum(-1) * m_pol[:, k]
@@ -354,6 +372,46 @@ def unroll_loss(net, replay: targets.Replay, idx, weights, tg: dict, cfg: Config
     total = (weights.to(device) * per_sample).mean()
     means = {k: t.mean() for k, t in terms.items()}
     return total, means, priority + cfg.priority_reward * reward_error
+
+
+class Phases:
+    """Optional stopwatch for the learner's phases (benchmarks/bench_train.py): `with phases("name"): ...` adds the
+    block's seconds to phases.seconds["name"]. Training passes no_phase, which costs nothing."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def __call__(self, name: str):
+        t = time.perf_counter()
+        yield
+        self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t
+
+
+def no_phase(name: str):
+    return contextlib.nullcontext()
+
+
+def learn_step(net, target_net, opt, replay: targets.Replay, cfg: Config, update: int, gen, device, ckpt: str = "",
+               phases=no_phase):
+    """One update: sample a batch by priority, make its targets, minimise eq. 1, refresh priorities, and copy the
+    net to the target net every target_update_interval updates. Returns (total loss, per-term means, targets)."""
+    with phases("sample"):
+        idx, weights = replay.sample(cfg.batch_size, cfg.priority_alpha, cfg.priority_beta, gen)
+    tg = make_targets(replay, idx, target_net, cfg, update, gen, device, phases)
+    with phases("unroll"):
+        total, means, prio = unroll_loss(net, replay, idx, weights, tg, cfg, device)
+        check_finite(total, means, update, ckpt)
+    with phases("backward"):
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+    with phases("optimizer"):
+        torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
+        opt.step()
+        replay.update_priorities(idx, prio.detach().cpu())
+        if (update + 1) % cfg.target_update_interval == 0:
+            target_net.load_state_dict(net.state_dict())
+    return total, means, tg
 
 
 def check_finite(total, means, update: int, ckpt: str):
@@ -531,18 +589,8 @@ def train(cfg: Config) -> dict:
                 if warmup:
                     for g in opt.param_groups:
                         g["lr"] = cfg.lr * min(1.0, (u + 1) / warmup)
-                idx, weights = replay.sample(cfg.batch_size, cfg.priority_alpha, cfg.priority_beta, gen)
-                tg = make_targets(replay, idx, target_net, cfg, u, gen, device)
-                total, means, prio = unroll_loss(net, replay, idx, weights, tg, cfg, device)
-                check_finite(total, means, u, ckpt_path)
-                opt.zero_grad(set_to_none=True)
-                total.backward()
-                torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
-                opt.step()
-                replay.update_priorities(idx, prio.cpu())
+                total, means, tg = learn_step(net, target_net, opt, replay, cfg, u, gen, device, ckpt_path)
                 counters["updates"] += 1
-                if counters["updates"] % cfg.target_update_interval == 0:
-                    target_net.load_state_dict(net.state_dict())
                 acc["total"] += total.item()
                 for k in ("value", "reward", "policy", "consistency"):
                     acc[k] += means[k].item()

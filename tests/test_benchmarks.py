@@ -371,3 +371,14 @@ def test_slot_colors_names_the_target_blue_and_matches_evaluate_s_finger_iou():
     perfect = probe_slot_colors.background_shares(masks[:16].astype(np.int64), frames[:16], masks[:16])
     assert set(everything.values()) == {1.0}
     assert perfect == {"stage": 1.0, "finger": 0.0, "fixed fingers": 0.0, "cubes": 0.0}
+
+
+def test_bench_train_splits_an_update_into_its_phases():
+    import bench_train
+    flags = ["--env", "Shapes2D", "--slots", "oracle", "--hidden", "16", "--batch-size", "8", "--num-simulations", "4",
+             "--num-candidates", "4", "--max-episode-steps", "12", "--reanalyze-fraction", "0.5"]
+    per_update, phases = bench_train.main(["--updates", "2", "--episodes", "3"] + flags)
+    assert set(phases) == {"sample", "value targets", "reanalysis", "unroll", "backward", "optimizer"}
+    assert 0 < sum(phases.values()) <= per_update * 1.01                    # the phases are parts of the update
+    _, phases = bench_train.main(["--updates", "2", "--episodes", "3"] + flags[:-1] + ["0"])
+    assert "reanalysis" not in phases                                         # no reanalysis: no search timed

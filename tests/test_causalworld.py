@@ -104,3 +104,72 @@ def test_velocity_is_as_predictable_from_pose_and_target(ref):
     vel = C.velocity_data(3000)
     ours = C.knn_r2(np.hstack([vel["q"], vel["target"]]), vel["qd_next"], test=500)
     assert cw > 0.5 and abs(ours - cw) < 0.1
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# benchmarks/eval_causalworld.py: a trained agent on the real CausalWorld (side venv) and on ours.
+# ---------------------------------------------------------------------------------------------------------------
+CW_PYTHON, OCRL = os.path.expanduser("~/cwvenv/bin/python"), os.path.expanduser("~/OCRL")
+
+
+def fake_run(d, **config):
+    """A run dir whose checkpoint has train.py's format, the given Config fields and a small ObjectZero net."""
+    import dataclasses
+
+    import torch
+
+    from minizero import gnn, train
+    c = gnn.NetConfig(action_dim=3, num_slots=2, slot_dim=4, hidden=8)
+    os.makedirs(d, exist_ok=True)
+    torch.save({"format": train.TRAIN_FORMAT, "config": dataclasses.asdict(train.Config(**config)),
+                "net_config": c.to_dict(), "net": gnn.make_net(c).state_dict()}, os.path.join(d, "checkpoint.pt"))
+    return str(d)
+
+
+def test_eval_causalworld_refuses_what_it_cannot_evaluate(tmp_path):
+    """No side venv needed: every check runs before CausalWorld is imported."""
+    import eval_causalworld as EV
+    cases = [(fake_run(tmp_path / "state", slots="state"), "--slots state"),
+             (fake_run(tmp_path / "oracle", slots="oracle"), "object masks"),
+             (fake_run(tmp_path / "ez", agent="ez-v2"), "'ez-v2' agent"),
+             (fake_run(tmp_path / "shapes", env="Shapes2D"), "Shapes2D run"),
+             (str(tmp_path / "missing"), "does not exist")]
+    os.makedirs(tmp_path / "empty")
+    cases.append((str(tmp_path / "empty"), "no checkpoint.pt"))
+    for run_dir, message in cases:
+        with pytest.raises(SystemExit, match=message):
+            EV.main(["--run-dir", run_dir, "--episodes", "1", "--out", str(tmp_path / "x.csv")])
+    learned = fake_run(tmp_path / "learned")                       # a valid agent, but no OCRL checkout
+    with pytest.raises(SystemExit, match="no OCRL checkout"):
+        EV.main(["--run-dir", learned, "--ocrl", str(tmp_path / "no_ocrl"), "--out", str(tmp_path / "x.csv")])
+    assert not os.path.exists(tmp_path / "x.csv")
+
+
+def test_eval_causalworld_runs_a_tiny_agent_on_the_real_simulator(tmp_path, slots_ckpt):
+    """A tiny train.py run (this venv) evaluated by the script in the side venv: one CSV row, rates in [0, 1]."""
+    if not (os.path.exists(CW_PYTHON) and os.path.isdir(OCRL)):
+        pytest.skip("needs the CausalWorld side venv ~/cwvenv and an OCRL checkout ~/OCRL (data/reference/README.md)")
+    import csv
+    import subprocess
+
+    from minizero import train
+    run = tmp_path / "run"
+    cfg = train.parse_config(["--run-dir", str(run), "--env-steps", "40", "--num-envs", "2", "--num-simulations", "4",
+                              "--num-candidates", "4", "--hidden", "32", "--batch-size", "8", "--start-training",
+                              "16", "--eval-episodes", "2", "--eval-interval", "1000", "--checkpoint-interval",
+                              "1000", "--max-episode-steps", "12", "--threads", "1",
+                              "--slots-checkpoint", slots_ckpt("ObjectReaching")])
+    train.train(cfg)
+    out = tmp_path / "eval.csv"
+    proc = subprocess.run([CW_PYTHON, os.path.join(ROOT, "benchmarks", "eval_causalworld.py"), "--run-dir", str(run),
+                           "--episodes", "2", "--ours-episodes", "1", "--ocrl", OCRL, "--out", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "mean |CausalWorld - ours.ocrl_frame()| = 0.000" in proc.stdout   # the frame is our render path's
+    with open(out) as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 1 and rows[0]["run_dir"] == str(run)
+    assert (rows[0]["episodes"], rows[0]["ours_episodes"], rows[0]["seed"]) == ("2", "1", "0")
+    for k in ("success_causalworld", "success_ours"):
+        assert 0.0 <= float(rows[0][k]) <= 1.0
+    assert float(rows[0]["seconds"]) > 0

@@ -308,3 +308,37 @@ def test_pretrain_resume_continues_steps(tmp_path):
     assert torch.equal(cnn.decoder[0].qkv.weight, source.decoder[0].qkv.weight)
     assert torch.equal(cnn.cnn[0][0].weight, before)                       # new parts keep their init
     assert [r.split(",")[0] for r in open(out.removesuffix(".pt") + ".csv").read().splitlines()] == ["step", "2", "4"]
+
+
+def test_sequence_windows_stay_inside_one_episode():
+    from minizero.pretrain_slots import window_starts
+    episode = torch.tensor([0, 0, 0, 1, 1, 2, 3, 3, 3, 3])
+    assert window_starts(episode, 1).tolist() == list(range(10))
+    assert window_starts(episode, 2).tolist() == [0, 1, 3, 6, 7, 8]
+    assert window_starts(episode, 3).tolist() == [0, 6, 7]
+    assert window_starts(episode, 5).tolist() == []
+
+
+def test_a_training_pass_starts_from_the_given_slots(data):
+    """SLATE.forward(slots=...) runs Slot Attention from those slots, as the extractor's pre-initialised step does."""
+    torch.manual_seed(0)
+    model = SLATE(dataclasses.replace(TINY_SLATE, encoder="cnn")).eval()   # its slots do not depend on the tokens
+    x = to_image(data["frames"][:4])
+    start = torch.randn(4, 4, 16)
+    with torch.no_grad():
+        given = model(x, slots=start)["slots"]
+        assert torch.allclose(given, model.encode(x, start)[0])
+        assert not torch.allclose(given, model(x)["slots"])
+
+
+def test_sequence_pretraining_trains_through_the_carried_slots(tmp_path):
+    frames = tmp_path / "frames.npz"
+    np.savez(frames, **squares(40, size=32, episode_len=5))
+    out = str(tmp_path / "seq.pt")
+    pretrain(PretrainArgs(env="Synthetic", num_slots=4, vocab_size=16, slot_dim=16, steps=3, batch_size=2, seq_len=3,
+                          eval_every=3, frames_path=str(frames), out=out, device="cpu"))
+    model, meta = load_checkpoint(out)
+    assert meta["steps"] == 3 and meta["args"]["seq_len"] == 3
+    with pytest.raises(ValueError, match="seq_len"):
+        pretrain(PretrainArgs(env="Synthetic", num_slots=4, vocab_size=16, slot_dim=16, steps=1, seq_len=0,
+                              frames_path=str(frames), out=out, device="cpu"))
