@@ -16,58 +16,8 @@ import numpy as np
 import torch
 
 from minizero.common import configure_cpu
-from minizero.envs import COLORS, SEG_FINGER, SEG_FIXED
-from minizero.pretrain_slots import load_frames
-from minizero.slots import best_overlaps, grid_masks, load_checkpoint, to_image
-
-
-def object_names(frame: np.ndarray, mask: np.ndarray) -> dict[int, str]:
-    """Object id -> 'finger' (id 1, the moving finger), 'fixed finger' (6, 7) or, for a cube, the name of the COLORS
-    entry nearest to the mean colour under its mask."""
-    names = np.array(list(COLORS))
-    ref = np.array(list(COLORS.values()))
-    ref = ref / np.linalg.norm(ref, axis=1, keepdims=True)
-    out = {}
-    for i in np.unique(mask):
-        if i == SEG_FINGER:
-            out[int(i)] = "finger"
-        elif i in SEG_FIXED.values():
-            out[int(i)] = "fixed finger"
-        elif i > 1:
-            rgb = frame[mask == i].astype(float).mean(0)
-            out[int(i)] = str(names[np.argmax(ref @ (rgb / (np.linalg.norm(rgb) + 1e-8)))])
-    return out
-
-
-@torch.no_grad()
-def slot_owners(model, frames: np.ndarray, batch: int = 64) -> np.ndarray:
-    """Each pixel's argmax slot (its hard mask) under a slot model: int [N, H, W]."""
-    model.eval()
-    return np.concatenate([grid_masks(model.encode(to_image(frames[i:i + batch]))[1], frames.shape[1]).argmax(1)
-                           .numpy() for i in range(0, len(frames), batch)])
-
-
-def iou_by_name(owners: np.ndarray, frames: np.ndarray, masks: np.ndarray) -> dict[str, tuple[float, int]]:
-    """Mean best IoU and count per object name (finger, fixed finger, blue, ...) of the slots' hard masks `owners`."""
-    best, present = best_overlaps(torch.as_tensor(masks), torch.as_tensor(owners))
-    found: dict[str, list[float]] = {}
-    for j in range(len(frames)):
-        for obj, name in object_names(frames[j], masks[j]).items():
-            if present[j, obj - 1]:
-                found.setdefault(name, []).append(float(best[j, obj - 1]))
-    return {name: (float(np.mean(v)), len(v)) for name, v in sorted(found.items())}
-
-
-def background_shares(owners: np.ndarray, frames: np.ndarray, masks: np.ndarray) -> dict[str, float]:
-    """Fraction of each part's pixels (stage, moving finger, fixed fingers, cubes) whose slot in `owners` is the
-    frame's background slot: the one owning most of its stage pixels."""
-    slots = int(owners.max()) + 1
-    stage_counts = np.stack([np.bincount(o[m == 0], minlength=slots) for o, m in zip(owners, masks)])
-    in_background = owners == stage_counts.argmax(1)[:, None, None]                   # [N, H, W]
-    fixed = np.isin(masks, list(SEG_FIXED.values()))
-    parts = {"stage": masks == 0, "finger": masks == SEG_FINGER, "fixed fingers": fixed,
-             "cubes": (masks >= 2) & ~fixed}
-    return {k: float(in_background[sel].mean()) for k, sel in parts.items()}
+from minizero.pretrain_slots import background_shares, iou_by_name, load_frames, object_names, slot_owners  # noqa: F401
+from minizero.slots import load_checkpoint
 
 
 def heldout_owners(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

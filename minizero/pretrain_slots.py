@@ -165,6 +165,58 @@ def discovery_metrics(model: nn.Module, frames: np.ndarray, masks: np.ndarray, b
             "best_iou_by_id": {c: round(float(np.mean(v)), 4) for c, v in sorted(ious.items()) if v}}
 
 
+# Which object is in which slot, by what it is (ObjectReaching): the moving finger, a fixed finger, or a cube's colour.
+def object_names(frame: np.ndarray, mask: np.ndarray) -> dict[int, str]:
+    """Object id -> 'finger' (id 1, the moving finger), 'fixed finger' (6, 7) or, for a cube, the name of the COLORS
+    entry nearest to the mean colour under its mask."""
+    from minizero.envs import COLORS, SEG_FINGER, SEG_FIXED
+    names = np.array(list(COLORS))
+    ref = np.array(list(COLORS.values()))
+    ref = ref / np.linalg.norm(ref, axis=1, keepdims=True)
+    out = {}
+    for i in np.unique(mask):
+        if i == SEG_FINGER:
+            out[int(i)] = "finger"
+        elif i in SEG_FIXED.values():
+            out[int(i)] = "fixed finger"
+        elif i > 1:
+            rgb = frame[mask == i].astype(float).mean(0)
+            out[int(i)] = str(names[np.argmax(ref @ (rgb / (np.linalg.norm(rgb) + 1e-8)))])
+    return out
+
+
+@torch.no_grad()
+def slot_owners(model, frames: np.ndarray, batch: int = 64) -> np.ndarray:
+    """Each pixel's argmax slot (its hard mask) under a slot model: int [N, H, W]."""
+    model.eval()
+    return np.concatenate([grid_masks(model.encode(to_image(frames[i:i + batch]))[1], frames.shape[1]).argmax(1)
+                           .numpy() for i in range(0, len(frames), batch)])
+
+
+def iou_by_name(owners: np.ndarray, frames: np.ndarray, masks: np.ndarray) -> dict[str, tuple[float, int]]:
+    """Mean best IoU and count per object name (finger, fixed finger, blue, ...) of the slots' hard masks `owners`."""
+    best, present = best_overlaps(torch.as_tensor(masks), torch.as_tensor(owners))
+    found: dict[str, list[float]] = {}
+    for j in range(len(frames)):
+        for obj, name in object_names(frames[j], masks[j]).items():
+            if present[j, obj - 1]:
+                found.setdefault(name, []).append(float(best[j, obj - 1]))
+    return {name: (float(np.mean(v)), len(v)) for name, v in sorted(found.items())}
+
+
+def background_shares(owners: np.ndarray, frames: np.ndarray, masks: np.ndarray) -> dict[str, float]:
+    """Fraction of each part's pixels (stage, moving finger, fixed fingers, cubes) whose slot in `owners` is the
+    frame's background slot: the one owning most of its stage pixels."""
+    from minizero.envs import SEG_FINGER, SEG_FIXED
+    slots = int(owners.max()) + 1
+    stage_counts = np.stack([np.bincount(o[m == 0], minlength=slots) for o, m in zip(owners, masks)])
+    in_background = owners == stage_counts.argmax(1)[:, None, None]                   # [N, H, W]
+    fixed = np.isin(masks, list(SEG_FIXED.values()))
+    parts = {"stage": masks == 0, "finger": masks == SEG_FINGER, "fixed fingers": fixed,
+             "cubes": (masks >= 2) & ~fixed}
+    return {k: float(in_background[sel].mean()) for k, sel in parts.items()}
+
+
 def lr_of(opt, name: str) -> float:
     return next(g["lr"] for g in opt.param_groups if g["name"] == name)
 
@@ -339,6 +391,12 @@ def evaluate(args: EvaluateArgs) -> dict:
     env = meta.get("env", "ObjectReaching")
     data = load_frames(env, args.frames, args.seed, args.frames_path)
     metrics = discovery_metrics(model, data["frames"], data["masks"])
+    if env == "ObjectReaching":                                                # what the agent needs, by object
+        owners = slot_owners(model, data["frames"])
+        metrics["best_iou_by_name"] = {k: round(v, 4) for k, (v, _) in iou_by_name(owners, data["frames"],
+                                                                                  data["masks"]).items()}
+        metrics["background_share"] = {k: round(v, 4) for k, v in background_shares(owners, data["frames"],
+                                                                                    data["masks"]).items()}
     extractor = SlotsExtractor(model, args.device)
     for preinit in (True, False):
         key = "consistency_preinit" if preinit else "consistency_fresh"
@@ -353,6 +411,9 @@ def evaluate(args: EvaluateArgs) -> dict:
     print(f"| {args.checkpoint} | {len(data['frames'])} | {metrics['fg_ari']:.3f} | {metrics['mbo']:.3f} | "
           f"{metrics['consistency_preinit']:.3f} | {metrics['consistency_fresh']:.3f} |")
     print("best IoU per object id (1 = the robot):", metrics["best_iou_by_id"])
+    if "best_iou_by_name" in metrics:
+        print("best IoU by object (the blue cube is the target):", metrics["best_iou_by_name"])
+        print("share of each part's pixels in the background's slot:", metrics["background_share"])
     print(f"figure: {figure}")
     metrics.update(checkpoint=args.checkpoint, env=env, heldout_frames=len(data["frames"]), heldout_seed=args.seed,
                    train_steps=meta.get("steps"), train_seconds=meta.get("seconds"), train_frames=meta.get("dataset_frames"))
