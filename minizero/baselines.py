@@ -14,8 +14,10 @@ sb3_acnet/mlp.yaml): 4 envs x 512 steps per rollout (2048 / num_envs), batch 32,
 d_model 128, 8 heads, 1 post-LN layer, shared MLP 64-64 ReLU, heads 64 tanh, no orthogonal init.
 
 Checkpoints: model.zip and state.json at the first rollout start after each evaluation, at the end, and on Ctrl-C
-or `kill` (SIGTERM), which stop the run at its next env step. Each holds PPO as it was after its last finished
-update: a rollout still being collected is dropped, and its env steps are not counted.
+or `kill` (SIGTERM), which stop the run at its next env step (exit status 130 / 143; 0 = finished, 1 = refused).
+Each holds PPO as it was after its last finished update: a rollout still being collected is dropped, and its env
+steps are not counted. A run dir that already holds a run is refused unless --resume continues it or --overwrite
+replaces it (train.py's rules); every setting is checked before any work.
 
 Evaluation is train.py's: success rate and mean return over 30 episodes with the same episode seeds
 (10_000 + episode) every time, logged against env steps to <run_dir>/progress.csv in train.py's columns,
@@ -26,6 +28,7 @@ Run (from the repo root):
         --run-dir data/results/ObjectReaching/ocrl/seed0
     python minizero/baselines.py --env Shapes2D --env-steps 100000 --lr 1e-4 --ent-coef 0.01
     python minizero/baselines.py ... --resume    # continue a stopped run (same flags; --env-steps may grow)
+    python minizero/baselines.py ... --overwrite # start afresh in a run dir that holds a run
     python minizero/baselines.py --grid          # print the grid-search command lines (with the other flags given)
     python minizero/baselines.py --grid-table runs/grid/Shapes2D   # rank the grid runs found there
 
@@ -53,10 +56,12 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from minizero.common import atomic_write_text, configure_cpu, pick_device
-from minizero.selfplay import ORACLE_OBJECTS, oracle_slots
-# the same slots, env options and CSV format as ObjectZero's runs
-from minizero.train import SHIPPED_SLOTS, check_resume_config, make_envs, write_csv
+from minizero.common import (StartError, atomic_write_text, check_device, configure_cpu, pick_device, signal_of,
+                             signals_held, stop_like_ctrl_c)
+from minizero.selfplay import ORACLE_OBJECTS, check_slots_checkpoint, oracle_slots
+# the same slots, env options, CSV format and run-dir rules as ObjectZero's runs
+from minizero.train import (ABOVE_0, AT_LEAST_0, AT_LEAST_1, SHARE, SHIPPED_SLOTS, Range, check_ranges,
+                            check_resume_config, check_run_dir, make_envs, prepare_run_dir, write_csv)
 
 try:
     from stable_baselines3 import PPO
@@ -83,6 +88,9 @@ class Config:
     resume: bool = False
     """Continue from <run_dir>/model.zip and state.json (PPO's weights, optimizer and step count; the CSV rows).
     The envs start new episodes, so a resumed run is not bit-exact with an uninterrupted one."""
+    overwrite: bool = False
+    """Start afresh in a run_dir that already holds a run, deleting its model.zip, state.json and progress.csv first.
+    Without it (or --resume) such a run_dir is refused, so a run is never replaced by accident."""
     slots_checkpoint: str = ""
     """Frozen slots extractor; default: the env's entry in train.py's SHIPPED_SLOTS (the same slots as ObjectZero)."""
     slots: str = "learned"
@@ -143,27 +151,55 @@ GRID = {"lr": [1e-4, 3e-4, 1e-3], "n_steps": [128, 512], "batch_size": [32, 128]
         "clip_range": [0.1, 0.2]}
 
 
+# Every numeric setting's range, from what it means (train.RANGES' form: the message's words for it).
+RANGES = {
+    "seed": (Range(0, 2**32 - 1), "numpy's seeds are 32-bit, not negative"),
+    "env_steps": (AT_LEAST_1, "env steps of the whole run"),
+    "num_envs": (AT_LEAST_1, "parallel envs"),
+    "lr": (ABOVE_0, "the learning rate"),
+    "n_steps": (AT_LEAST_1, "rollout steps per env per update"),
+    "batch_size": (Range(2), "PPO normalises advantages per minibatch"),
+    "n_epochs": (AT_LEAST_1, "passes over each rollout"),
+    "gamma": (Range(0, 1, lo_open=True), "the per-step discount"),
+    "gae_lambda": (SHARE, "GAE's lambda; 0 = one-step TD, 1 = Monte Carlo"),
+    "clip_range": (ABOVE_0, "PPO's clip epsilon; 0 would stop all policy learning"),
+    "ent_coef": (AT_LEAST_0, "the entropy bonus; 0 = none"),
+    "vf_coef": (AT_LEAST_0, "the value loss weight"),
+    "max_grad_norm": (ABOVE_0, "the gradient-norm clip; 0 would stop all learning"),
+    "d_model": (AT_LEAST_1, "the Transformer's width"),
+    "nhead": (AT_LEAST_1, "attention heads"),
+    "num_layers": (AT_LEAST_1, "encoder layers"),
+    "dim_feedforward": (AT_LEAST_1, "the feed-forward width"),
+    "dropout": (SHARE, "the share of activations dropped"),
+    "eval_interval": (AT_LEAST_1, "env steps between evaluations"),
+    "eval_episodes": (AT_LEAST_1, "episodes per evaluation"),
+    "max_episode_steps": (AT_LEAST_0, "0 = the env's own time limit"),
+    "threads": (AT_LEAST_0, "0 = torch's default"),
+}
+
+
 def validate(cfg: Config) -> Config:
+    """Refuse a setting the run cannot use, naming the flag, the value and the fix; fill in the defaults that
+    depend on other settings (run_dir, slots_checkpoint). Reads nothing on disk and writes nothing: the run dir and
+    the files are checked when the run starts (open_run)."""
     if cfg.env not in SHIPPED_SLOTS:
-        raise ValueError(f"unknown environment {cfg.env!r}; valid names: {', '.join(SHIPPED_SLOTS)}")
-    for name in ("env_steps", "num_envs", "n_steps", "n_epochs", "eval_interval", "eval_episodes", "d_model"):
-        if getattr(cfg, name) < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
-    if cfg.batch_size < 2:
-        raise ValueError(f"--batch-size must be >= 2 (PPO normalises advantages per minibatch), got {cfg.batch_size}")
-    if cfg.d_model % cfg.nhead:
-        raise ValueError(f"--d-model {cfg.d_model} must be divisible by --nhead {cfg.nhead}")
-    if not cfg.run_dir:
-        cfg.run_dir = os.path.join("runs", f"{cfg.env}_ocrl_s{cfg.seed}")
+        raise ValueError(f"--env {cfg.env!r} is not known; choose one of {', '.join(SHIPPED_SLOTS)}")
     if cfg.slots not in ("learned", "oracle"):
         raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned or oracle")
-    if cfg.slots == "oracle":
-        return cfg
-    if not cfg.slots_checkpoint:
+    check_ranges(cfg, RANGES)
+    check_device(cfg.device)
+    rollout = cfg.n_steps * cfg.num_envs
+    if cfg.batch_size > rollout:
+        raise ValueError(f"--batch-size {cfg.batch_size} must be at most a rollout's {rollout} env steps (--n-steps "
+                         f"{cfg.n_steps} x --num-envs {cfg.num_envs}); lower it or raise --n-steps")
+    if cfg.d_model % cfg.nhead:
+        raise ValueError(f"--d-model {cfg.d_model} must be divisible by --nhead {cfg.nhead}")
+    if cfg.resume and cfg.overwrite:
+        raise ValueError("--resume continues the run in --run-dir and --overwrite deletes it: pass one of them")
+    if not cfg.run_dir:
+        cfg.run_dir = os.path.join("runs", f"{cfg.env}_ocrl_s{cfg.seed}")
+    if cfg.slots == "learned" and not cfg.slots_checkpoint:
         cfg.slots_checkpoint = SHIPPED_SLOTS[cfg.env]
-    if not os.path.exists(cfg.slots_checkpoint):
-        raise FileNotFoundError(f"slots checkpoint {cfg.slots_checkpoint!r} not found; pretrain one with "
-                                f"`python minizero/slots.py pretrain --env {cfg.env}` or pass --slots-checkpoint PATH")
     return cfg
 
 
@@ -285,8 +321,8 @@ def evaluate(model: PPO, envs: list[SlotsObservation], episodes: int, determinis
 
 class EvalLog(BaseCallback):
     """Every cfg.eval_interval env steps: evaluate, append a row, rewrite progress.csv atomically. After each
-    evaluation, at the next rollout's start, save the checkpoint. Once `stop` is set (Ctrl-C, SIGTERM) the run ends
-    at the next env step."""
+    evaluation, at the next rollout's start, save the checkpoint. Once a stop signal is in `stops` (Ctrl-C, SIGTERM;
+    the list of common.signals_held) the run ends at the next env step, and `cut` says it ended early."""
 
     def __init__(self, cfg: Config, eval_envs: list, state: dict | None = None):
         super().__init__()
@@ -296,7 +332,8 @@ class EvalLog(BaseCallback):
         self.next_eval, self.recent = state.get("next_eval", cfg.eval_interval), state.get("recent", [])
         self.eval_time = state.get("eval_time", 0.0)
         self.start = time.perf_counter() - state.get("wall_time", 0.0)
-        self.stop, self.unsaved, self.rollout_start = False, False, 0
+        self.stops: list[int] = []
+        self.cut, self.unsaved, self.rollout_start = False, False, 0
 
     def _on_rollout_start(self) -> None:
         self.rollout_start = self.num_timesteps  # PPO has trained on every env step counted so far
@@ -311,10 +348,11 @@ class EvalLog(BaseCallback):
             self.log_row()
             while self.next_eval <= self.num_timesteps:
                 self.next_eval += self.cfg.eval_interval
-        return not self.stop
+        self.cut = bool(self.stops)
+        return not self.cut
 
     def _on_training_end(self) -> None:
-        if not self.stop and (not self.rows or self.rows[-1]["env_steps"] != self.num_timesteps):
+        if not self.cut and (not self.rows or self.rows[-1]["env_steps"] != self.num_timesteps):
             self.log_row()
 
     def log_row(self):
@@ -341,7 +379,7 @@ class EvalLog(BaseCallback):
         """model.zip and state.json, atomically, as PPO stands after its last update, which covered env_steps steps
         (a rollout being collected is dropped: PPO learns from it only once it is whole)."""
         counted, self.model.num_timesteps = self.model.num_timesteps, env_steps
-        tmp = self.model_path.replace(".zip", f".tmp{os.getpid()}.zip")
+        tmp = f"{self.model_path}.tmp{os.getpid()}"  # common.TEMP_FILE's name: removed at a later start if orphaned
         self.model.save(tmp)
         os.replace(tmp, self.model_path)
         self.model.num_timesteps = counted
@@ -357,7 +395,9 @@ class EvalLog(BaseCallback):
 # ----------------------------------------------------------------------------------------------
 STATE_FORMAT = "minizero.baselines/1"
 # What a resumed run may set anew; every other setting must be the run's own (as train.py's RESUME_MAY_CHANGE).
-RESUME_MAY_CHANGE = {"resume", "run_dir", "env_steps", "eval_episodes", "eval_interval", "threads", "device"}
+RESUME_MAY_CHANGE = {"resume", "run_dir", "env_steps", "eval_episodes", "eval_interval", "threads", "device",
+                     "overwrite"}
+RUN_FILES = ("model.zip", "state.json", "progress.csv")  # a run dir holding any of them holds a run
 
 
 def checkpoint_paths(cfg: Config) -> tuple[str, str, str]:
@@ -386,44 +426,58 @@ def load_state(cfg: Config) -> dict:
     return state
 
 
-def train(cfg: Config, state: dict | None = None) -> dict:
-    """A PPO run, or its continuation from `state` (load_state's, with --resume)."""
+def open_run(cfg: Config) -> tuple[dict | None, nn.Module | None]:
+    """Everything that can refuse the run, checked before any work with the disk left as it was (train.check_run_dir,
+    load_state with --resume, the slots checkpoint), then the run dir made ready (train.prepare_run_dir). Returns
+    (the state to resume from or None, the frozen slots model on the CPU or None with --slots oracle)."""
     from minizero.slots import load_checkpoint
 
+    check_run_dir(cfg, RUN_FILES)
+    try:
+        state = load_state(cfg) if cfg.resume else None
+        model_slots = None
+        if cfg.slots == "learned":
+            check_slots_checkpoint(cfg)
+            model_slots = load_checkpoint(cfg.slots_checkpoint, env=cfg.env)[0]
+    except (OSError, ValueError) as e:
+        raise StartError(str(e)) from e
+    prepare_run_dir(cfg, RUN_FILES)
+    return state, model_slots
+
+
+def train(cfg: Config) -> dict:
+    """A PPO run in cfg.run_dir, or its continuation (cfg.resume). Returns its env steps, the last success rate, the
+    CSV path and `interrupted`: the number of the signal that stopped it after saving (0 = it finished)."""
+    state, model_slots = open_run(cfg)
     device = pick_device(cfg.device)
     configure_cpu(cfg.threads)
-    model_slots = None
-    if cfg.slots == "learned":
-        model_slots, _ = load_checkpoint(cfg.slots_checkpoint, device=str(device), env=cfg.env)  # frozen, shared
+    if model_slots is not None:
+        model_slots.to(device)  # frozen, shared by every env
     vec_env = DummyVecEnv([lambda e=e: Monitor(e) for e in make_slot_envs(cfg, cfg.num_envs, model_slots, str(device))])
     eval_envs = make_slot_envs(cfg, min(cfg.eval_episodes, 8), model_slots, str(device))
     log = EvalLog(cfg, eval_envs, state)
     if state is None:
-        os.makedirs(cfg.run_dir, exist_ok=True)
         ppo = make_ppo(cfg, vec_env, device)  # seeds python, numpy, torch and the envs
     else:  # SB3's own load; the extractor class is passed again, as the zip's pickle may name __main__
         ppo = PPO.load(log.model_path, env=vec_env, device=str(device),
                        custom_objects={"policy_kwargs": policy_kwargs(cfg)})
         print(f"resumed {log.model_path} at {ppo.num_timesteps} env steps", flush=True)
 
-    def stop(signum, frame):
-        log.stop = True
-        print(f"\n{signal.Signals(signum).name}: stopping at the next env step, then saving", file=sys.stderr, flush=True)
-
-    handlers = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    # A stop signal is held, never cutting an update or a write short: learn ends at the next env step, then saves.
+    with signals_held() as stops:
+        log.stops = stops
         ppo.learn(total_timesteps=cfg.env_steps - ppo.num_timesteps, callback=log, reset_num_timesteps=state is None)
-    finally:
-        for sig, handler in handlers.items():
-            signal.signal(sig, handler)
-    steps = log.rollout_start if log.stop else ppo.num_timesteps
-    log.save(steps)
-    if log.stop:
-        print(f"interrupted: saved {log.model_path} at {steps} env steps; continue with the same flags and --resume",
-              file=sys.stderr)
+        steps = log.rollout_start if log.cut else ppo.num_timesteps
+        log.save(steps)
+    interrupted = log.stops[0] if log.cut else 0  # a signal after the last env step has nothing left to stop
     last = log.rows[-1] if log.rows else {"success_rate": float("nan")}
+    result = {"env_steps": steps, "success_rate": last["success_rate"], "csv": log.csv_path, "interrupted": interrupted}
+    if interrupted:
+        print(f"\ninterrupted: saved {log.model_path} at {steps} env steps ({signal.Signals(interrupted).name}); "
+              f"continue with the run's own flags and --run-dir {cfg.run_dir} --resume", file=sys.stderr)
+        return result
     print(f"done: {steps} env steps, eval success rate {last['success_rate']:.3f} -> {log.csv_path}")
-    return {"env_steps": steps, "success_rate": last["success_rate"], "csv": log.csv_path, "interrupted": log.stop}
+    return result
 
 
 def grid_commands(cfg: Config) -> list[str]:
@@ -483,9 +537,15 @@ def grid_table(root: str, tail: int = 3) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None):
+def main(argv: list[str] | None = None) -> dict | None:
+    """The command line (train.main's exit statuses): 0 for a finished run; 1 for one refused at the start (one
+    `error:` line, nothing changed on disk; 2 for a flag value the parser cannot read); 130 (SIGINT) or 143 (SIGTERM)
+    for one stopped by a signal, after saving a checkpoint that --resume continues."""
     import tyro
 
+    # As in train.py: `kill` stops the run as Ctrl-C does, and a background job (SIGINT ignored) gets Ctrl-C back.
+    signal.signal(signal.SIGINT, stop_like_ctrl_c)
+    signal.signal(signal.SIGTERM, stop_like_ctrl_c)
     cfg = tyro.cli(Config, args=sys.argv[1:] if argv is None else argv)
     if cfg.grid:
         print("\n".join(grid_commands(cfg)))
@@ -498,10 +558,18 @@ def main(argv: list[str] | None = None):
         return
     try:
         cfg = validate(cfg)
-        state = load_state(cfg) if cfg.resume else None
-    except (ValueError, FileNotFoundError) as e:
+    except ValueError as e:
         raise SystemExit(f"error: {e}")
-    train(cfg, state)
+    try:
+        result = train(cfg)
+    except StartError as e:
+        raise SystemExit(f"error: {e}")
+    except KeyboardInterrupt as e:  # before PPO began learning: nothing to save
+        print(f"\ninterrupted ({signal.Signals(signal_of(e)).name}); nothing was saved", file=sys.stderr)
+        raise SystemExit(128 + signal_of(e))
+    if result["interrupted"]:
+        raise SystemExit(128 + result["interrupted"])
+    return result
 
 
 if __name__ == "__main__":

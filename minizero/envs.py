@@ -457,6 +457,8 @@ class BlockLiftingEnv(gym.Env):
                  render_mode: str | None = None):
         if visuals not in LIFT_VISUALS:
             raise ValueError(f"visuals={visuals!r}; expected one of {LIFT_VISUALS}")
+        if size < 1 or horizon < 1:
+            raise ValueError(f"size={size}, horizon={horizon}: each must be >= 1")
         import mujoco
         import robosuite
         from robosuite.controllers import load_part_controller_config
@@ -587,6 +589,8 @@ class Shapes2DEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, size: int = 64, max_steps: int = 100, render_mode: str | None = None):
+        if size < 1 or max_steps < 1:
+            raise ValueError(f"size={size}, max_steps={max_steps}: each must be >= 1")
         self.size, self.max_steps, self.render_mode = size, max_steps, render_mode
         self.observation_space = spaces.Box(0, 255, (size, size, 3), np.uint8)
         self.action_space = spaces.Discrete(4 * (NUM_SHAPES - 1))

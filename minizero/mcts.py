@@ -193,20 +193,46 @@ def root_candidates(mu, sigma, num_policy=4, num_wide=12, wide_scale=3.0, evalua
 # The search
 # ----------------------------------------------------------------------------------------------
 
-def _check_root(value, logits, state, invalid, num_simulations, num_considered):
+def _check_settings(num_simulations, num_considered, discount, c_visit, c_scale, wide_scale):
     if num_simulations < 1 or num_considered < 1:
         raise ValueError(f"gumbel_search: num_simulations and num_considered must be >= 1, "
                          f"got {num_simulations} and {num_considered}")
+    if not 0.0 <= discount <= 1.0:  # False for NaN too
+        raise ValueError(f"gumbel_search: discount must be in [0, 1], got {discount}")
+    for name, x in (("c_visit", c_visit), ("c_scale", c_scale), ("wide_scale", wide_scale)):
+        if not 0.0 <= x < math.inf:
+            raise ValueError(f"gumbel_search: {name} must be finite and >= 0, got {x}")
+
+
+def _check_numbers(value, policy, gumbel, invalid, continuous):
+    """Refuse what would turn the whole search into NaN: a non-finite root value, NaN or +inf logits (-inf is an
+    action ruled out), non-finite mu, sigma or gumbel, a negative sigma, and a root with no valid action. All in
+    one sync, before the loop."""
+    finite = lambda x: torch.isfinite(x).all()
+    checks = {"root value is NaN or inf": ~finite(value)}
+    if continuous:
+        mu, sigma = policy
+        checks["policy mu is NaN or inf"] = ~finite(mu)
+        checks["policy sigma is NaN, inf or negative"] = ~finite(sigma) | (sigma < 0).any()
+    else:
+        checks["root logits hold NaN or +inf (-inf rules an action out)"] = ~(policy < math.inf).all()
+    if gumbel is not None:
+        checks["gumbel noise is NaN or inf"] = ~finite(gumbel)
+    if invalid is not None:
+        checks["a root has every action marked invalid; at least one must be valid"] = invalid.all(-1).any()
+    failed = [name for name, bad in zip(checks, torch.stack(list(checks.values())).tolist()) if bad]
+    if failed:
+        raise ValueError(f"gumbel_search: {'; '.join(failed)}")
+
+
+def _check_root(value, logits, state, invalid):
     if logits.dim() != 2 or value.shape != logits.shape[:1] or state.shape[:1] != logits.shape[:1]:
         raise ValueError(f"gumbel_search: expected root value [B], logits [B, A] and state [B, ...], got "
                          f"{tuple(value.shape)}, {tuple(logits.shape)} and {tuple(state.shape)}; pass "
                          f"initial_inference's output for a batch of B states")
-    if invalid is not None:
-        if invalid.shape != logits.shape:
-            raise ValueError(f"gumbel_search: invalid must be a bool mask shaped like the logits "
-                             f"{tuple(logits.shape)}, got {tuple(invalid.shape)}")
-        if bool(invalid.all(-1).any()):  # one sync, before the loop
-            raise ValueError("gumbel_search: a root has every action marked invalid; at least one must be valid")
+    if invalid is not None and invalid.shape != logits.shape:
+        raise ValueError(f"gumbel_search: invalid must be a bool mask shaped like the logits "
+                         f"{tuple(logits.shape)}, got {tuple(invalid.shape)}")
 
 
 def _check_step(r, v, policy, next_state, state, logits, continuous):
@@ -240,14 +266,18 @@ def gumbel_search(root, recurrent_fn, num_simulations: int = 32, num_considered:
     evaluation: no Gumbel noise, and continuous candidates all sampled from the policy itself.
     Continuous: K = num_policy_samples + num_wide_samples root candidates (EZ-V2: 4 + 12), each expanded
     interior node samples num_interior_samples children (EZ-V2: 2).
+    Raises ValueError at the entry for a NaN or inf root value, mu, sigma or gumbel, NaN or +inf logits, a negative
+    sigma or a discount outside [0, 1]; and once at the end for a NaN or inf reward or value from recurrent_fn.
     """
     continuous = isinstance(root.policy, (tuple, list))
     value, state = root.value, root.state
     device = value.device
     candidates = None
+    _check_settings(num_simulations, num_considered, discount, c_visit, c_scale, wide_scale)
     if continuous:
         if invalid is not None:
             raise ValueError("gumbel_search: `invalid` masks discrete actions; continuous candidates are all valid")
+        _check_numbers(value, root.policy, gumbel, None, continuous)
         mu, sigma = root.policy
         candidates = root_candidates(mu, sigma, num_policy_samples, num_wide_samples, wide_scale,
                                      evaluation, generator)  # [B, K, dim]
@@ -257,7 +287,9 @@ def gumbel_search(root, recurrent_fn, num_simulations: int = 32, num_considered:
                              f"number of root candidates ({logits.shape[1]})")
     else:
         logits = root.policy
-    _check_root(value, logits, state, invalid, num_simulations, num_considered)
+    _check_root(value, logits, state, invalid)
+    if not continuous:
+        _check_numbers(value, logits, gumbel, invalid, continuous)
     n = num_simulations
     valid = torch.ones_like(logits, dtype=torch.bool) if invalid is None else ~invalid
 
@@ -384,7 +416,11 @@ def _search(value, logits, state, valid, gumbel, candidates, recurrent_fn, n, nu
         edges_flat.index_add_(0, field_index(path_rows, VALUE_SUM, path_actions).view(-1), from_child.view(-1))
         root_returns += g
 
-    # --- outputs at the root
+    # --- outputs at the root. Every reward and value recurrent_fn returned is in some return backed up to the
+    # root, so one check here (one sync per call) finds a NaN or inf one from any simulation.
+    if not bool(torch.isfinite(root_returns).all()):
+        raise ValueError("gumbel_search: recurrent_fn returned a NaN or inf reward or value, so a root's search "
+                         "value is not finite; check the network's outputs (NaN weights, an exploding loss)")
     cq, n_child, lg, ok, sq = children(rows_of(torch.zeros(B, dtype=torch.long, device=device)))
     weights = softmax((lg + sq).masked_fill(~ok, -math.inf))
     chosen = root_action(gumbel, lg, sq, n_child, n_child.amax(-1), ok)  # most visited, ties by score

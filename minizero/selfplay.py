@@ -56,6 +56,14 @@ def oracle_slots(obs: np.ndarray, seg: np.ndarray, num_objects: int, grid: int =
     return out
 
 
+def check_slots_checkpoint(cfg: Config):
+    """Refuse a --slots-checkpoint that is not there, with the commands that make or pick one."""
+    if not os.path.isfile(cfg.slots_checkpoint):
+        raise FileNotFoundError(
+            f"slots checkpoint {cfg.slots_checkpoint!r} not found; pretrain one with "
+            f"`python minizero/slots.py pretrain --env {cfg.env}` or pass --slots-checkpoint PATH")
+
+
 class Observer:
     """Env observations -> what the net reads: frozen slots (ObjectZero, §4.1), ground-truth slots
     (--slots oracle from info["segmentation"]; --slots state, info["object_state"]) or raw images (EZ-V2). Callers
@@ -77,10 +85,7 @@ class Observer:
         elif cfg.agent == "objectzero":
             from minizero.slots import SlotsExtractor
 
-            if not os.path.exists(cfg.slots_checkpoint):
-                raise FileNotFoundError(
-                    f"slots checkpoint {cfg.slots_checkpoint!r} not found; pretrain one with "
-                    f"`python minizero/slots.py pretrain --env {cfg.env}` or pass --slots-checkpoint PATH")
+            check_slots_checkpoint(cfg)
             self.extractor = SlotsExtractor.from_checkpoint(cfg.slots_checkpoint, str(device), env=cfg.env)
             self.num_slots, self.slot_dim = self.extractor.num_slots, self.extractor.slot_dim * self.stack
 

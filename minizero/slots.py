@@ -423,7 +423,8 @@ def load_checkpoint(path: str, expect: str | None = None, device: str = "cpu",
         if meta.get("scene", "") != SCENES.get(env, ""):
             raise ValueError(f"{path!r} was pretrained on frames of an earlier {env} scene "
                              f"({meta.get('scene') or 'before ' + SCENES[env]}), so its slots do not describe this "
-                             f"one: pretrain on the current scene with python minizero/slots.py pretrain --env {env}")
+                             f"one: pass one of the current scene (--slots-checkpoint), or pretrain one with python "
+                             f"minizero/slots.py pretrain --env {env}")
     cls, cfg_cls = MODELS[blob["model"]]
     model = cls(cfg_cls(**blob["config"]))
     model.load_state_dict(blob["state_dict"])
@@ -446,11 +447,20 @@ class SlotsExtractor:
         return cls(load_checkpoint(path, env=env)[0], device)
 
     def reset(self, indices=None) -> None:
-        """Start fresh slots next step: for all entries (None) or only the given batch indices."""
-        if indices is None or self.slots is None:
+        """Start fresh slots next step: for all entries (None) or only the given batch indices, each in 0..B-1 for
+        the batch of B the last step encoded."""
+        if indices is None:
             self.slots = None
             return
-        idx = torch.as_tensor(indices, dtype=torch.long, device=self.device).flatten()
+        idx = torch.as_tensor(indices, dtype=torch.long).flatten()             # checked on the CPU: no device sync
+        B = None if self.slots is None else self.slots.shape[0]
+        if len(idx) and (idx.min() < 0 or (B is not None and idx.max() >= B)):
+            raise ValueError(f"reset indices {idx.tolist()} are not batch entries "
+                             f"{'0..' + str(B - 1) if B is not None else '(>= 0)'}; pass each env's index "
+                             f"in the batch step() encodes, or reset() for all")
+        if self.slots is None:                                                 # no slots yet: all start fresh
+            return
+        idx = idx.to(self.device)
         if len(idx):
             self.slots = self.slots.clone()                                    # never mutate slots handed out
             self.slots[idx] = self.model.slot_attention.init_slots(len(idx))

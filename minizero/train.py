@@ -12,6 +12,7 @@ Run (from the repo root):
     python minizero/train.py --agent ez-v2                     # monolithic baseline, same loop
     python minizero/train.py --preset paper --device auto      # the paper's sizes (a GPU)
     python minizero/train.py --run-dir runs/x --resume         # continue runs/x/checkpoint.pt (same flags)
+    python minizero/train.py --run-dir runs/x --overwrite      # start runs/x afresh (else a run dir with a run is refused)
 The run directory gets progress.csv (the data of the paper's Fig. 2) and checkpoint.pt. Acting (the search on
 the learned model, batched self-play, evaluation) is in selfplay.py.
 """
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import os
 import random
 import signal
@@ -31,8 +33,11 @@ import torch
 import torch.nn.functional as F
 
 from minizero import gnn, targets
-from minizero.common import atomic_torch_save, atomic_write_text, configure_cpu, pick_device
-from minizero.selfplay import Observer, SelfPlay, evaluate, make_envs, run_search
+from minizero.common import (StartError, atomic_torch_save, atomic_write_text, check_device, configure_cpu,
+                             file_sha256, make_writable, pick_device, remove_orphan_temp_files, signal_of,
+                             signals_held, stop_if_signalled, stop_like_ctrl_c)
+from minizero.envs import ENVS
+from minizero.selfplay import Observer, SelfPlay, check_slots_checkpoint, evaluate, make_envs, run_search
 
 
 @dataclass
@@ -49,11 +54,14 @@ class Config:
     seed: int = 0
     """Seeds torch, numpy, python and the envs."""
     device: str = "auto"
-    """auto (CUDA when present) | cpu | cuda."""
+    """auto (CUDA when present) | cpu | cuda (or cuda:N)."""
     run_dir: str = ""
     """Where progress.csv and checkpoint.pt go; default runs/<env>_<agent>_s<seed>."""
     resume: bool = False
     """Continue from <run_dir>/checkpoint.pt (counters, optimizer, replay buffer, RNG state)."""
+    overwrite: bool = False
+    """Start afresh in a run_dir that already holds a run, deleting its checkpoint.pt and progress.csv first. Without
+    it (or --resume) such a run_dir is refused, so a run is never replaced by accident."""
     slots_checkpoint: str = ""
     """Frozen slots extractor (objectzero only); default: the env's entry in SHIPPED_SLOTS."""
     slots: str = "learned"
@@ -213,29 +221,120 @@ def parse_config(argv: list[str]) -> Config:
         elif a.startswith("--preset="):
             preset = a.split("=", 1)[1]
     if preset not in PRESETS:
-        raise SystemExit(f"error: unknown --preset {preset!r}; choose one of {list(PRESETS)}")
+        raise ValueError(f"--preset {preset!r} is not known; choose one of {list(PRESETS)}")
     cfg = tyro.cli(Config, args=argv, default=Config(preset=preset, **PRESETS[preset]))
     return validate(cfg)
 
 
+@dataclass(frozen=True)
+class Range:
+    """The values a numeric setting may take: lo..hi (None = unbounded), lo itself excluded when lo_open. A float
+    must also be finite."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+
+    def __contains__(self, x) -> bool:
+        if isinstance(x, float) and not math.isfinite(x):
+            return False
+        above = self.lo is None or (x > self.lo if self.lo_open else x >= self.lo)
+        return above and (self.hi is None or x <= self.hi)
+
+    def __str__(self) -> str:
+        if self.hi is None:
+            return f"{'>' if self.lo_open else '>='} {self.lo}"
+        return f"in {'(' if self.lo_open else '['}{self.lo}, {self.hi}]"
+
+
+AT_LEAST_0, AT_LEAST_1, ABOVE_0, SHARE = Range(0), Range(1), Range(0, lo_open=True), Range(0, 1)
+# Every numeric setting's range, from what it means (the message's words for it).
+RANGES = {
+    "seed": (Range(0, 2**32 - 1), "numpy's seeds are 32-bit, not negative"),
+    "env_steps": (AT_LEAST_1, "env steps of the whole run"),
+    "num_envs": (AT_LEAST_1, "self-play envs"),
+    "num_simulations": (AT_LEAST_1, "search simulations per move"),
+    "num_candidates": (AT_LEAST_1, "root actions the search considers"),
+    "hidden": (AT_LEAST_1, "width of every GNN / MLP layer"),
+    "batch_size": (AT_LEAST_1, "replay samples per update"),
+    "num_unroll": (AT_LEAST_1, "dynamics steps per sample, the world model's training signal"),
+    "td_steps": (AT_LEAST_1, "n of the n-step TD target"),
+    "discount": (Range(0, 1, lo_open=True), "the per-step discount"),
+    "lr": (ABOVE_0, "the learning rate"),
+    "weight_decay": (AT_LEAST_0, "0 = none"),
+    "max_grad_norm": (ABOVE_0, "the gradient-norm clip; 0 would stop all learning"),
+    "replay_ratio": (ABOVE_0, "updates per env step"),
+    "start_training": (AT_LEAST_0, "env steps before the first update"),
+    "target_update_interval": (AT_LEAST_1, "updates between target-net refreshes"),
+    "start_mix_step": (AT_LEAST_0, "T1 of eq. 3, in updates"),
+    "fresh_threshold": (AT_LEAST_0, "T2 of eq. 3, in transitions"),
+    "reanalyze_fraction": (SHARE, "the share of a batch re-searched"),
+    "priority_alpha": (AT_LEAST_0, "the priority exponent; 0 = uniform sampling"),
+    "priority_beta": (SHARE, "the importance-weight exponent; 0 = no correction, 1 = full"),
+    "priority_reward": (AT_LEAST_0, "0 = the value error alone"),
+    "value_max": (ABOVE_0, "the value support spans -value_max..value_max"),
+    "frame_stack": (AT_LEAST_1, "observations per state; 1 = one"),
+    "head_width": (AT_LEAST_0, "0 = the slot size"),
+    "wide_scale": (ABOVE_0, "the sigma multiplier of the wide candidates"),
+    **{w: (AT_LEAST_0, "a loss weight; 0 = the term is off")
+       for w in ("w_reward", "w_policy", "w_value", "w_consistency", "w_entropy")},
+    "eval_interval": (AT_LEAST_1, "env steps between evaluations"),
+    "eval_episodes": (AT_LEAST_1, "episodes per evaluation"),
+    "checkpoint_interval": (AT_LEAST_1, "env steps between checkpoints"),
+    "max_episode_steps": (AT_LEAST_0, "0 = the env's own time limit"),
+    "threads": (AT_LEAST_0, "0 = torch's default"),
+}
+
+
+def flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def check_ranges(cfg, ranges: dict = RANGES):
+    """Every setting named in ranges (a table like RANGES) lies in its range; cfg is this Config or baselines.py's."""
+    for name, (allowed, meaning) in ranges.items():
+        v = getattr(cfg, name)
+        if v not in allowed:
+            raise ValueError(f"{flag(name)} must be {allowed} ({meaning}), got {v!r}")
+
+
+def check_budgets(cfg: Config):
+    """The run's budgets must allow at least one update: start_training and batch_size below env_steps, and
+    the replay ratio owing one update over the env steps after start_training."""
+    if cfg.start_training >= cfg.env_steps:
+        raise ValueError(f"--start-training {cfg.start_training} must be below --env-steps {cfg.env_steps}: no "
+                         f"update comes before start_training env steps; lower it or raise --env-steps")
+    if cfg.batch_size >= cfg.env_steps:
+        raise ValueError(f"--batch-size {cfg.batch_size} must be below --env-steps {cfg.env_steps}: an update "
+                         f"samples batch_size transitions from a replay of at most about env_steps; lower it")
+    if int((cfg.env_steps - cfg.start_training) * cfg.replay_ratio) < 1:
+        raise ValueError(f"--replay-ratio {cfg.replay_ratio} owes no update over the {cfg.env_steps - cfg.start_training}"
+                         f" env steps after --start-training; raise it or --env-steps")
+
+
 def validate(cfg: Config) -> Config:
+    """Refuse a setting the run cannot use, naming the flag, the value and the fix; fill in the defaults that
+    depend on other settings (run_dir, slots_checkpoint, reward_from). Reads nothing on disk and writes nothing:
+    the run dir and the checkpoints are checked when the run starts (open_run)."""
+    if cfg.env not in ENVS:
+        raise ValueError(f"--env {cfg.env!r} is not known; choose one of {', '.join(ENVS)}")
     if cfg.agent not in AGENTS:
         raise ValueError(f"--agent {cfg.agent!r} is not known; choose one of {AGENTS}")
-    for name in ("env_steps", "num_envs", "num_simulations", "num_candidates", "batch_size", "eval_episodes"):
-        if getattr(cfg, name) < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
+    if cfg.preset not in PRESETS:
+        raise ValueError(f"--preset {cfg.preset!r} is not known; choose one of {list(PRESETS)}")
+    if cfg.optimizer not in ("adam", "adamw", "sgd"):
+        raise ValueError(f"--optimizer {cfg.optimizer!r} is not known; choose adam, adamw or sgd")
+    check_ranges(cfg)
+    check_budgets(cfg)
+    check_device(cfg.device)
+    if cfg.resume and cfg.overwrite:
+        raise ValueError("--resume continues the run in --run-dir and --overwrite deletes it: pass one of them")
     if cfg.num_candidates < 2 and cfg.num_simulations > 1:
         raise ValueError("--num-candidates must be >= 2 for a search with several simulations")
-    if cfg.frame_stack < 1:
-        raise ValueError(f"--frame-stack must be >= 1 (1 = one observation per state), got {cfg.frame_stack}")
     if cfg.stack_dynamics not in ("all", "newest"):
         raise ValueError(f"--stack-dynamics {cfg.stack_dynamics!r} is not known; choose all or newest")
     if cfg.stack_dynamics == "newest" and cfg.agent != "objectzero":
         raise ValueError("--stack-dynamics newest needs --agent objectzero (the EZ-V2 latent is not split by frame)")
-    if cfg.head_width < 0:
-        raise ValueError(f"--head-width must be >= 0 (0 = the slot size), got {cfg.head_width}")
-    if cfg.priority_reward < 0:
-        raise ValueError(f"--priority-reward must be >= 0 (0 = value error alone), got {cfg.priority_reward}")
     if not cfg.reward_from:
         cfg.reward_from = "transition" if cfg.env == "Shapes2D" and cfg.agent == "objectzero" else "next"
     if cfg.reward_from not in ("next", "transition"):
@@ -260,8 +359,6 @@ def validate(cfg: Config) -> Config:
     if cfg.agent == "objectzero" and not cfg.slots_checkpoint:
         cfg.slots_checkpoint = SHIPPED_SLOTS.get(cfg.env, os.path.join("data", "slots", f"{cfg.env}_slate.pt"))
     return cfg
-
-
 
 
 # ----------------------------------------------------------------------------------------------
@@ -479,7 +576,7 @@ def load_checkpoint(path: str, formats: tuple[str, ...] = (TRAIN_FORMAT,)) -> di
 
 # What a resumed run may set anew; every other setting must be the checkpoint's.
 RESUME_MAY_CHANGE = {"resume", "run_dir", "env_steps", "eval_only", "eval_noise", "eval_episodes", "eval_interval",
-                     "checkpoint_interval", "threads", "device"}
+                     "checkpoint_interval", "threads", "device", "overwrite"}
 
 
 def check_resume_config(cfg, saved: dict, may_change: set = RESUME_MAY_CHANGE):
@@ -493,16 +590,94 @@ def check_resume_config(cfg, saved: dict, may_change: set = RESUME_MAY_CHANGE):
                          f"flags (only {', '.join(sorted(may_change))} may change)")
 
 
+RUN_FILES = ("checkpoint.pt", "progress.csv")  # a run dir holding either holds a run
+
+
+def check_run_dir(cfg, run_files: tuple[str, ...] = RUN_FILES):
+    """run_dir is a folder (or not there yet) and holds no run (none of run_files), unless --resume continues it or
+    --overwrite replaces it. cfg is this Config or baselines.py's."""
+    d = cfg.run_dir
+    if os.path.exists(d) and not os.path.isdir(d):
+        raise StartError(f"--run-dir {d!r} is a file, not a folder; pass a folder (it is made if missing)")
+    held = [f for f in run_files if os.path.exists(os.path.join(d, f))]
+    if held and not (cfg.resume or cfg.overwrite):
+        raise StartError(f"--run-dir {d!r} already holds a run ({' and '.join(held)}); continue it with --resume "
+                         f"(and the run's own flags), replace it with --overwrite, or pass another --run-dir")
+
+
+def check_slots(cfg: Config) -> str:
+    """The sha256 of the frozen slots checkpoint the run reads ('' if it reads none), refusing one that is missing
+    or was pretrained on another env or scene (slots.load_checkpoint)."""
+    if cfg.agent != "objectzero" or cfg.slots != "learned":
+        return ""
+    from minizero import slots
+
+    try:
+        check_slots_checkpoint(cfg)
+        model = slots.load_checkpoint(cfg.slots_checkpoint, env=cfg.env)[0]
+    except (OSError, ValueError) as e:
+        raise StartError(str(e)) from e
+    size = make_envs(cfg, 1)[0].observation_space.shape[0]
+    if model.cfg.image_size != size:
+        raise StartError(f"{cfg.slots_checkpoint!r} was pretrained on {model.cfg.image_size}x{model.cfg.image_size} "
+                         f"images but {cfg.env}'s are {size}x{size}: pass a slots checkpoint of {size}x{size} frames")
+    return file_sha256(cfg.slots_checkpoint)
+
+
+def resume_checkpoint(cfg: Config, slots_sha256: str) -> dict:
+    """The run's checkpoint, if it can be continued as asked: readable, the same settings, the same slots file."""
+    try:
+        ck = load_checkpoint(os.path.join(cfg.run_dir, "checkpoint.pt"))
+        check_resume_config(cfg, ck["config"])
+    except (OSError, ValueError) as e:
+        raise StartError(str(e)) from e
+    started = ck.get("slots_sha256", "")  # '' in checkpoints older than the hash
+    if started and slots_sha256 and started != slots_sha256:
+        raise StartError(f"--resume: the slots checkpoint {cfg.slots_checkpoint!r} is not the file this run started "
+                         f"with (sha256 {started[:12]}... then, {slots_sha256[:12]}... now), and the net learned on "
+                         f"that file's slots. Put the original file back, or start a new run (another --run-dir)")
+    return ck
+
+
+def open_run(cfg: Config) -> tuple[dict | None, str]:
+    """Everything that can refuse the run, checked before any work with the disk left as it was (check_run_dir,
+    check_slots, resume_checkpoint; the run dir must be writable), then the run dir made ready (prepare_run_dir).
+    --eval-only writes nothing and needs none of it. Returns (the checkpoint to resume from or None, the slots file's sha256 or '')."""
+    check_run_dir(cfg)
+    slots_sha256 = check_slots(cfg)
+    ck = resume_checkpoint(cfg, slots_sha256) if cfg.resume else None
+    if cfg.eval_only:
+        return ck, slots_sha256
+    prepare_run_dir(cfg)
+    return ck, slots_sha256
+
+
+def prepare_run_dir(cfg, run_files: tuple[str, ...] = RUN_FILES):
+    """Once nothing refuses the run: run_dir made and writable, the temp files of killed runs removed, and with
+    --overwrite the earlier run's run_files deleted. cfg is this Config or baselines.py's."""
+    make_writable(cfg.run_dir)
+    orphans = remove_orphan_temp_files(cfg.run_dir)
+    if orphans:
+        print(f"removed {len(orphans)} temp files of killed runs from {cfg.run_dir}: {', '.join(orphans)}",
+              file=sys.stderr)
+    replaced = [f for f in run_files if cfg.overwrite and os.path.exists(os.path.join(cfg.run_dir, f))]
+    for f in replaced:
+        os.remove(os.path.join(cfg.run_dir, f))
+    if replaced:
+        print(f"--overwrite: deleted the earlier run's {' and '.join(replaced)} in {cfg.run_dir}", file=sys.stderr)
+
+
 def train(cfg: Config) -> dict:
+    """Run (or continue, cfg.resume) a training run in cfg.run_dir. Returns its counters, the last success rate, the
+    file paths and `interrupted`: the number of the signal that stopped it after saving (0 = it finished)."""
+    ck, slots_sha256 = open_run(cfg)
     device = pick_device(cfg.device)
     configure_cpu(cfg.threads)
     ckpt_path, csv_path = os.path.join(cfg.run_dir, "checkpoint.pt"), os.path.join(cfg.run_dir, "progress.csv")
     random.seed(cfg.seed), np.random.seed(cfg.seed), torch.manual_seed(cfg.seed)
     gen = torch.Generator(device=device).manual_seed(cfg.seed)
-    ck = load_checkpoint(ckpt_path) if cfg.resume else None
     counters = dict(env_steps=0, updates=0, resumes=0, wall_time=0.0)
     if ck is not None:
-        check_resume_config(cfg, ck["config"])
         counters = dict(ck["counters"], resumes=ck["counters"]["resumes"] + 1)
     # Partial episodes are not in the buffer: a resumed run starts fresh episodes (new seeds).
     play = SelfPlay(cfg, device, seed_offset=100 * counters["resumes"])
@@ -530,16 +705,20 @@ def train(cfg: Config) -> dict:
               f"success rate {success:.3f}, mean return {ret:.3f} ({cfg.eval_episodes} episodes, "
               f"{'with' if cfg.eval_noise else 'without'} Gumbel noise)")
         return {"env_steps": counters["env_steps"], "updates": counters["updates"], "success_rate": success,
-                "mean_return": ret}
+                "mean_return": ret, "interrupted": 0}
     total_updates = planned_updates(cfg)
     warmup = max(1, total_updates // 100) if cfg.optimizer == "sgd" else 0  # OZ-fork: 1% warm-up
 
-    def save():
-        atomic_torch_save({"format": TRAIN_FORMAT, "config": dataclasses.asdict(cfg), "net_config": c.to_dict(),
-                           "net": net.state_dict(), "target_net": target_net.state_dict(),
-                           "optimizer": opt.state_dict(), "replay": replay.state_dict(), "generator": gen.get_state(),
-                           "torch_rng": torch.get_rng_state(), "counters": dict(counters), "timers": dict(timers),
-                           "log": rows}, ckpt_path)
+    def save() -> list[int]:
+        """Write the checkpoint with stop signals held; returns the signals that came meanwhile."""
+        with signals_held() as caught:
+            atomic_torch_save({"format": TRAIN_FORMAT, "config": dataclasses.asdict(cfg), "net_config": c.to_dict(),
+                               "net": net.state_dict(), "target_net": target_net.state_dict(),
+                               "optimizer": opt.state_dict(), "replay": replay.state_dict(),
+                               "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
+                               "counters": dict(counters), "timers": dict(timers), "log": rows,
+                               "slots_sha256": slots_sha256}, ckpt_path)
+        return caught
 
     from tqdm import tqdm
 
@@ -575,6 +754,7 @@ def train(cfg: Config) -> dict:
             print(f"env_steps {counters['env_steps']} updates {counters['updates']} success {success:.3f} "
                   f"return {ret:.3f} wall {rows[-1]['wall_time']}s", flush=True)
 
+    interrupted = 0
     try:
         while counters["env_steps"] < cfg.env_steps:
             steps, finished = play.step(net, replay, gen, timers)
@@ -603,40 +783,59 @@ def train(cfg: Config) -> dict:
                 next_eval += cfg.eval_interval
                 bar.set_postfix(success=f"{last_success:.2f}", updates=counters["updates"])
             if counters["env_steps"] >= next_ckpt:
-                save()
+                stop_if_signalled(save())  # a signal during the write stops the run once the write is done
                 next_ckpt += cfg.checkpoint_interval
         if not rows or rows[-1]["env_steps"] != counters["env_steps"]:
             log_row()
         counters["wall_time"] = time.perf_counter() - start
-        save()
-    except KeyboardInterrupt:
+        save()  # the run is finished; a signal now has nothing left to stop
+    except KeyboardInterrupt as e:
+        interrupted = signal_of(e)
         counters["wall_time"] = time.perf_counter() - start
-        save()
-        print(f"\ninterrupted: saved {ckpt_path} at {counters['env_steps']} env steps; continue with "
-              f"--run-dir {cfg.run_dir} --resume", file=sys.stderr)
+        with signals_held():  # a second signal does not cut the emergency save short
+            if rows:
+                write_csv(csv_path, rows)  # the last row may have been added but not written
+            save()
     finally:
         bar.close()
     result = {"env_steps": counters["env_steps"], "updates": counters["updates"], "success_rate": last_success,
-              "csv": csv_path, "checkpoint": ckpt_path}
+              "csv": csv_path, "checkpoint": ckpt_path, "interrupted": interrupted}
+    if interrupted:
+        print(f"\ninterrupted: saved {ckpt_path} at {counters['env_steps']} env steps "
+              f"({signal.Signals(interrupted).name}); continue with the run's own flags and --run-dir {cfg.run_dir} "
+              f"--resume (the episodes under way are dropped)", file=sys.stderr)
+        return result
+    if counters["updates"] == 0:
+        print(f"warning: no update was made: the replay held {replay.size} rows by --env-steps {cfg.env_steps}, "
+              f"never more than --batch-size {cfg.batch_size} (an episode enters it when it ends); raise --env-steps "
+              f"or lower --batch-size or --max-episode-steps", file=sys.stderr)
     print(f"done: {result['env_steps']} env steps, {result['updates']} updates, "
           f"eval success rate {last_success:.3f} -> {csv_path}")
     return result
 
 
-def stop_like_ctrl_c(signum, frame):
-    raise KeyboardInterrupt
-
-
-def main(argv: list[str] | None = None):
+def main(argv: list[str] | None = None) -> dict:
+    """The command line. Exit status: 0 for a finished run; 1 for one refused at the start (one `error:` line,
+    nothing changed on disk; 2 for a flag value the parser cannot read); 128 + the signal's number (130 SIGINT,
+    143 SIGTERM) for one stopped by a signal, after saving a checkpoint that --resume continues."""
     # `kill` (SIGTERM) saves a checkpoint and exits, as Ctrl-C does. A job started in the background (`nohup ... &`)
     # inherits an ignored SIGINT, so `kill -INT` is given its Ctrl-C meaning back too.
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGINT, stop_like_ctrl_c)
     signal.signal(signal.SIGTERM, stop_like_ctrl_c)
     try:
         cfg = parse_config(sys.argv[1:] if argv is None else argv)
     except ValueError as e:
         raise SystemExit(f"error: {e}")
-    train(cfg)
+    try:
+        result = train(cfg)
+    except StartError as e:
+        raise SystemExit(f"error: {e}")
+    except KeyboardInterrupt as e:  # before training began, or during --eval-only: nothing to save
+        print(f"\ninterrupted ({signal.Signals(signal_of(e)).name}); nothing was saved", file=sys.stderr)
+        raise SystemExit(128 + signal_of(e))
+    if result["interrupted"]:
+        raise SystemExit(128 + result["interrupted"])
+    return result
 
 
 if __name__ == "__main__":

@@ -32,6 +32,20 @@ def slots_ckpt(tmp_path_factory):
     return get
 
 
+@pytest.fixture
+def signal_handlers_kept():
+    """train.main and baselines.main set SIGINT and SIGTERM handlers; pytest's come back afterwards."""
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for s, handler in before.items():
+        signal.signal(s, handler)
+
+
+def disk_state(folder):
+    """Every path under folder with its size and modification time: what a refused run must leave as it was."""
+    return {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(folder.rglob("*"))}
+
+
 def interrupt_when(cmd: list[str], ready: str, sig: int) -> tuple[int, str]:
     """Start cmd as a background job is started (SIGINT ignored, as under `nohup ... &`), wait until the file
     `ready` exists (the run is under way), send it `sig` and return (exit code, stderr)."""

@@ -1,6 +1,7 @@
 """baselines.py (OCRL's PPO on frozen slots): a tiny run per env finishes and writes train.py's CSV; `kill` or
 Ctrl-C saves a checkpoint that --resume continues; the slot pooling ignores slot order; the env wrapper hands out
-slots; the grid parses; bad input is refused clearly."""
+slots; the grid parses; bad input is refused by name before any work, and a run dir holding a run is kept unless
+resumed or overwritten (train.py's rules); a signal exits 130 / 143 after saving."""
 import csv
 import json
 import os
@@ -11,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 import torch
-from conftest import interrupt_when
+from conftest import disk_state, interrupt_when
 
 pytest.importorskip("stable_baselines3")
 
@@ -111,7 +112,7 @@ def test_grid_table_ranks_points_by_their_last_evaluations(tmp_path):
 
 def test_bad_input_is_refused(tmp_path):
     proc = run_baseline(["--env", "Shapes2D", "--slots-checkpoint", str(tmp_path / "none.pt"), "--run-dir", str(tmp_path)])
-    assert proc.returncode != 0 and "slots.py pretrain" in proc.stderr
+    assert proc.returncode == 1 and "slots.py pretrain" in proc.stderr and "Traceback" not in proc.stderr
     with pytest.raises(ValueError, match="--nhead"):
         baselines.validate(baselines.Config(d_model=30, nhead=8))
     with pytest.raises(ValueError, match="--batch-size"):
@@ -153,7 +154,7 @@ def test_ctrl_c_or_kill_saves_a_checkpoint_that_resumes(tmp_path, sig):
     args = ["--env", "Shapes2D", "--slots", "oracle", "--seed", "1", "--run-dir", str(tmp_path)] + TINY
     cmd = [sys.executable, os.path.join(ROOT, "minizero", "baselines.py"), "--env-steps", "1000000"] + args
     code, err = interrupt_when(cmd, str(tmp_path / "state.json"), sig)  # state.json: saved after the first evaluation
-    assert code == 0 and "interrupted: saved" in err, err[-2000:]
+    assert code == 128 + sig and "interrupted: saved" in err, (code, err[-2000:])  # 130 / 143
     state = json.load(open(tmp_path / "state.json"))
     steps, before = state["env_steps"], read_rows(tmp_path / "progress.csv")
     assert 32 <= steps < 1000000 and steps % 32 == 0
@@ -182,3 +183,85 @@ def test_ctrl_c_or_kill_saves_a_checkpoint_that_resumes(tmp_path, sig):
     proc = run_baseline(["--env", "Shapes2D", "--slots", "oracle", "--run-dir", str(tmp_path / "none"), "--resume"]
                         + TINY)
     assert proc.returncode != 0 and "no " in proc.stderr and "model.zip" in proc.stderr
+
+
+# ----------------------------------------------------------------------------------------------
+# The run's edges, as train.py's: bad input refused before any work, a run never replaced by accident.
+# ----------------------------------------------------------------------------------------------
+ORACLE = ["--env", "Shapes2D", "--slots", "oracle"]
+
+
+def refusal(argv, capsys) -> str:
+    """baselines.main(argv) must exit with an error, not a traceback; the message it prints."""
+    with pytest.raises(SystemExit) as e:
+        baselines.main(argv)
+    code = e.value.code
+    assert code not in (0, None), code
+    if isinstance(code, str):  # SystemExit("error: ...") prints this one line and exits 1
+        assert code.startswith("error: "), code
+        return code
+    return capsys.readouterr().err  # the argument parser's own usage error (status 2)
+
+
+BAD_INPUTS = [  # (flags, the flag the message must name, the value or reason it must give); TINY's rollout: 2 x 16
+    (["--lr", "0"], "--lr", "got 0.0"),
+    (["--n-steps", "0"], "--n-steps", "got 0"),
+    (["--batch-size", "1"], "--batch-size", "got 1"),
+    (["--batch-size", "64"], "--batch-size", "at most a rollout's 32 env steps"),
+    (["--env-steps", "0"], "--env-steps", "got 0"),
+    (["--env-steps", "many"], "--env-steps", "many"),
+    (["--eval-interval", "0"], "--eval-interval", "got 0"),
+    (["--gamma", "0"], "--gamma", "got 0.0"),
+    (["--gamma", "nan"], "--gamma", "got nan"),
+    (["--gae-lambda", "1.5"], "--gae-lambda", "got 1.5"),
+    (["--clip-range", "0"], "--clip-range", "got 0.0"),
+    (["--ent-coef", "-0.01"], "--ent-coef", "got -0.01"),
+    (["--nhead", "3"], "--nhead", "divisible"),
+    (["--seed", "-1"], "--seed", "got -1"),
+    (["--env", "Pong"], "--env", "Pong"),
+    (["--device", "tpu"], "--device", "tpu"),
+    (["--resume", "--overwrite"], "--overwrite", "--resume"),
+    (["--resume"], "--resume", "model.zip"),
+    (["--run-dir", "{file}"], "--run-dir", "is a file"),
+    (["--slots", "learned", "--slots-checkpoint", "{file}.missing"], "--slots-checkpoint", "not found"),
+]
+
+
+@pytest.mark.parametrize("flags,flag,reason", BAD_INPUTS)
+def test_bad_input_is_refused_by_name_before_any_work(flags, flag, reason, tmp_path, capsys, signal_handlers_kept):
+    """Each bad flag value ends the command with one error line that names the flag and its value (or what is
+    wrong with it), and the disk is as it was: no run dir made, no file touched."""
+    (tmp_path / "file").write_text("not a folder")
+    flags = [f.replace("{file}", str(tmp_path / "file")) for f in flags]
+    before = disk_state(tmp_path)
+    message = refusal(ORACLE + ["--run-dir", str(tmp_path / "run")] + TINY + flags, capsys)
+    assert flag in message and reason in message and "Traceback" not in message, message
+    assert disk_state(tmp_path) == before
+
+
+def test_a_run_dir_holding_a_run_is_kept_unless_resumed_or_overwritten(tmp_path, capsys, signal_handlers_kept):
+    """Any of model.zip, state.json, progress.csv in --run-dir is a run: refused (exit 1, one line naming the files
+    and both ways on) with the disk as it was. --overwrite replaces that run; the user's other files stay, and the
+    temp file a killed writer left is removed."""
+    args = ORACLE + ["--env-steps", "64", "--run-dir", str(tmp_path)] + TINY
+    (tmp_path / "notes.txt").write_text("the user's own file")
+    held = []
+    for name in baselines.RUN_FILES:
+        (tmp_path / name).write_bytes(b"an earlier run's " + name.encode())
+        held.append(name)
+        before = disk_state(tmp_path)
+        message = refusal(args, capsys)
+        assert all(x in message for x in held + ["--resume", "--overwrite"]), message
+        assert disk_state(tmp_path) == before
+    proc = run_baseline(args)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr and "--overwrite" in proc.stderr, proc.stderr
+    assert disk_state(tmp_path) == before
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()  # its PID now names no running process
+    (tmp_path / f"model.zip.tmp{child.pid}").write_bytes(b"half a file")
+    result = baselines.main(args + ["--overwrite"])
+    assert result["interrupted"] == 0 and result["env_steps"] == 64
+    assert [int(r["env_steps"]) for r in read_rows(tmp_path / "progress.csv")] == [32, 64]  # the new run's rows alone
+    assert json.load(open(tmp_path / "state.json"))["env_steps"] == 64
+    assert (tmp_path / "notes.txt").read_text() == "the user's own file"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.zip", "notes.txt", "progress.csv", "state.json"]

@@ -57,6 +57,17 @@ def test_unknown_name_lists_valid_ones():
         make_env("ObjectReacher")
 
 
+@pytest.mark.parametrize("name,kw", [("ObjectReaching", {"max_steps": 0}), ("ObjectReaching", {"size": 0}),
+                                     ("Shapes2D", {"max_steps": 0}), ("Shapes2D", {"size": 0}),
+                                     ("Shapes2D", {"max_steps": -1}), ("BlockLifting", {"horizon": 0}),
+                                     ("BlockLifting", {"size": -2})])
+def test_an_impossible_size_or_time_limit_is_refused(name, kw):
+    """Refused when the env is made (BlockLifting before robosuite is even imported), naming the value."""
+    (key, value), = kw.items()
+    with pytest.raises(ValueError, match=f"{key}={value}.*must be >= 1"):
+        make_env(name, **kw)
+
+
 @pytest.mark.parametrize("name", ["ObjectReaching", "Shapes2D"])
 def test_observation_and_info_contract(name):
     env = make_env(name, size=48)

@@ -459,3 +459,51 @@ def test_bad_inputs_raise_value_errors():
         gumbel_search(Root(root.value, root.policy[0], root.state), model, 8, 4)
     with pytest.raises(ValueError, match="recurrent_fn must return"):
         gumbel_search(root, lambda s, a: model(s, a)[:2] + (model.L[:4, :3], s), 8, 4)
+
+
+@pytest.mark.parametrize("case", ["value nan", "value inf", "logits nan", "logits +inf", "gumbel nan", "discount nan",
+                                  "discount 2", "mu nan", "sigma negative", "sigma inf"])
+def test_non_finite_inputs_and_a_negative_sigma_are_refused_before_the_search(case):
+    """Each would turn the search's weights into NaN (or act on nonsense); refused at the entry, before any model call."""
+    model, states, gumbel, _ = make_problem(0, B=4, A=6)
+    root, kw = model.root(states), {"gumbel": gumbel}
+    cont = ContinuousModel(4, 2, 0)
+    croot = cont.root()
+    what, how = case.split()
+    bad = {"nan": math.nan, "inf": math.inf, "+inf": math.inf, "negative": -0.1, "2": 2.0}[how]
+    if what == "value":
+        root.value[1] = bad
+    elif what == "logits":
+        root.policy[2, 3] = bad
+    elif what == "gumbel":
+        kw["gumbel"][0, 0] = bad
+    elif what == "discount":
+        kw["discount"] = bad
+    else:
+        mu, sigma = croot.policy
+        (mu if what == "mu" else sigma)[1, 0] = bad
+        root, model, kw = croot, cont, {}
+    calls = []
+    with pytest.raises(ValueError, match=what if what != "mu" else "mu is NaN"):
+        gumbel_search(root, lambda s, a: calls.append(1) or model(s, a), 8, 4, **kw)
+    assert not calls
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+@pytest.mark.parametrize("field", ["reward", "value"])
+def test_a_non_finite_reward_or_value_from_the_model_is_refused_once_per_call(field, bad):
+    """The model's outputs are checked once, after the last simulation: a NaN or inf from any simulation reaches the
+    root's backed-up returns, so a late one is caught as well as the first."""
+    model, states, gumbel, _ = make_problem(0, B=4, A=6)
+    calls = []
+
+    def rec(state, action):
+        r, v, logits, nxt = model(state, action)
+        calls.append(1)
+        if len(calls) == 7:  # the 7th of 8 simulations, in one batch element
+            (r if field == "reward" else v)[2] = bad
+        return r, v, logits, nxt
+
+    with pytest.raises(ValueError, match="NaN or inf reward or value"):
+        gumbel_search(model.root(states), rec, 8, 4, gumbel=gumbel, discount=0.0)
+    assert len(calls) == 8

@@ -151,6 +151,19 @@ def test_extractor_preinitialises_and_resets(data):
     assert ex.slots is None
 
 
+def test_extractor_reset_refuses_indices_outside_the_batch(data):
+    ex = SlotsExtractor(SLATE(TINY_SLATE).eval(), device="cpu")
+    with pytest.raises(ValueError, match=r"reset indices \[-1\]"):
+        ex.reset([-1])                                             # before any step: a negative index is still wrong
+    s = ex.step(data["frames"][:3])
+    for bad in ([3], [-1], [0, 5]):
+        with pytest.raises(ValueError, match=r"not batch entries 0\.\.2"):
+            ex.reset(bad)
+        assert torch.equal(ex.slots, s)                            # nothing was reset
+    ex.reset([])                                                   # no env starts again: nothing changes
+    assert torch.equal(ex.slots, s)
+
+
 # ---------------------------------------------------------------- metrics
 def test_fg_ari_properties(data):
     true = torch.as_tensor(data["masks"]).long()

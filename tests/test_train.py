@@ -2,15 +2,17 @@
 resume continues the counters; the same seed gives the same first losses; bad input is refused clearly."""
 import csv
 import os
+import random
 import signal
 import subprocess
 import sys
+import time
 
 import pytest
 import torch
 
-from conftest import interrupt_when
-from minizero import mcts, selfplay, train
+from conftest import disk_state, interrupt_when
+from minizero import common, mcts, selfplay, train
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY_FLAGS = {"num-envs": 2, "num-simulations": 4, "num-candidates": 4, "hidden": 32, "batch-size": 8,
@@ -83,8 +85,9 @@ def test_ctrl_c_or_kill_saves_a_checkpoint_that_resumes(tmp_path, sig):
     args = ["--env", "Shapes2D", "--agent", "ez-v2"] + tiny(checkpoint_interval=20)
     cmd = [sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir", str(tmp_path),
            "--env-steps", "100000"] + args
-    _, err = interrupt_when(cmd, str(tmp_path / "checkpoint.pt"), sig)  # the first periodic checkpoint: it runs
-    assert "interrupted: saved" in err, err[-2000:]
+    code, err = interrupt_when(cmd, str(tmp_path / "checkpoint.pt"), sig)  # the first periodic checkpoint: it runs
+    assert code == 128 + sig and "interrupted: saved" in err, (code, err[-2000:])  # 130 / 143: a script can tell
+    assert f"--run-dir {tmp_path} --resume" in err and "Traceback" not in err
     c = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]
     assert 20 <= c["env_steps"] < 100000
     run_train(args + ["--env-steps", str(c["env_steps"] + 10), "--resume"], tmp_path)
@@ -101,16 +104,6 @@ def test_same_seed_same_first_losses(tmp_path):
 
     a, b = losses(tmp_path / "a"), losses(tmp_path / "b")
     assert a == b and float(a[0][0]) > 0
-
-
-def test_bad_cli_values_are_refused(tmp_path):
-    for args, needle in [(["--agent", "alphazero"], "--agent"), (["--preset", "gpu"], "--preset"),
-                         (["--env-steps", "0"], "--env-steps"), (["--env", "Pong"], "ObjectReaching"),
-                         (["--eval-only"], "--resume"), (["--head-width", "-1"], "--head-width"),
-                         (["--frame-stack", "0"], "--frame-stack")]:
-        proc = subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir",
-                               str(tmp_path)] + args, cwd=ROOT, capture_output=True, text=True, timeout=120)
-        assert proc.returncode != 0 and needle in proc.stderr, (args, proc.stderr[-1500:])
 
 
 def test_adamw_keeps_the_weights_that_adam_s_coupled_decay_erases():
@@ -134,9 +127,10 @@ def test_adamw_keeps_the_weights_that_adam_s_coupled_decay_erases():
 
 def test_missing_slots_checkpoint_names_the_fix(tmp_path):
     cfg = train.parse_config(["--env", "Shapes2D", "--slots-checkpoint", str(tmp_path / "none.pt"),
-                              "--run-dir", str(tmp_path)])
-    with pytest.raises(FileNotFoundError, match="slots.py pretrain"):
+                              "--run-dir", str(tmp_path / "run")])
+    with pytest.raises(train.StartError, match="slots.py pretrain"):
         train.train(cfg)
+    assert not (tmp_path / "run").exists()  # refused before the run dir was made
 
 
 def test_resume_from_corrupt_checkpoint_is_refused(tmp_path):
@@ -446,3 +440,213 @@ def test_no_root_noise_searches_continuous_actions_as_with_zero_gumbel():
     noisy = selfplay.run_search(net, x, dataclasses.replace(cfg, root_noise=True), evaluation=False,
                                 gen=torch.Generator().manual_seed(7))
     torch.testing.assert_close(noisy.candidates, zeros.candidates)  # same candidates; only the noise differs
+
+
+# ----------------------------------------------------------------------------------------------
+# The run's edges: bad input refused before any work, a run never replaced by accident, exit statuses, signals
+# during a write, temp files of killed runs, the slots file of a resumed run, kill -9 at any moment.
+# ----------------------------------------------------------------------------------------------
+def refusal(argv, capsys) -> str:
+    """train.main(argv) must exit with an error, not a traceback; the message it prints."""
+    with pytest.raises(SystemExit) as e:
+        train.main(argv)
+    code = e.value.code
+    assert code not in (0, None), code
+    if isinstance(code, str):  # SystemExit("error: ...") prints this one line and exits 1
+        assert code.startswith("error: "), code
+        return code
+    return capsys.readouterr().err  # the argument parser's own usage error (status 2)
+
+
+SLOTS_DIR = os.path.join(ROOT, "data", "slots")
+REACHING = ["--agent", "objectzero", "--env", "ObjectReaching", "--slots-checkpoint"]
+BAD_INPUTS = [  # (flags, the flag the message must name, the value or reason it must give)
+    (["--eval-interval", "0"], "--eval-interval", "got 0"),
+    (["--eval-interval", "-50"], "--eval-interval", "got -50"),
+    (["--checkpoint-interval", "0"], "--checkpoint-interval", "got 0"),
+    (["--target-update-interval", "0"], "--target-update-interval", "got 0"),
+    (["--discount", "nan"], "--discount", "got nan"),
+    (["--discount", "2"], "--discount", "got 2.0"),
+    (["--discount", "0"], "--discount", "got 0.0"),
+    (["--value-max", "0"], "--value-max", "got 0.0"),
+    (["--replay-ratio", "nan"], "--replay-ratio", "got nan"),
+    (["--replay-ratio", "-1"], "--replay-ratio", "got -1.0"),
+    (["--replay-ratio", "1e-6"], "--replay-ratio", "owes no update"),
+    (["--priority-alpha", "nan"], "--priority-alpha", "got nan"),
+    (["--priority-beta", "inf"], "--priority-beta", "got inf"),
+    (["--lr", "0"], "--lr", "got 0.0"),
+    (["--max-grad-norm", "-1"], "--max-grad-norm", "got -1.0"),
+    (["--w-value", "-1"], "--w-value", "got -1.0"),
+    (["--reanalyze-fraction", "1.5"], "--reanalyze-fraction", "got 1.5"),
+    (["--td-steps", "0"], "--td-steps", "got 0"),
+    (["--num-unroll", "0"], "--num-unroll", "got 0"),
+    (["--hidden", "0"], "--hidden", "got 0"),
+    (["--max-episode-steps", "-1"], "--max-episode-steps", "got -1"),
+    (["--seed", "-1"], "--seed", "got -1"),
+    (["--env-steps", "0"], "--env-steps", "got 0"),
+    (["--env-steps", "many"], "--env-steps", "many"),
+    (["--batch-size", "100000"], "--batch-size", "100000"),
+    (["--start-training", "40000"], "--start-training", "40000"),
+    (["--head-width", "-1"], "--head-width", "got -1"),
+    (["--frame-stack", "0"], "--frame-stack", "got 0"),
+    (["--agent", "alphazero"], "--agent", "alphazero"),
+    (["--env", "Pong"], "--env", "ObjectReaching"),
+    (["--preset", "gpu"], "--preset", "gpu"),
+    (["--optimizer", "rmsprop"], "--optimizer", "rmsprop"),
+    (["--slots", "bogus"], "--slots", "bogus"),
+    (["--device", "tpu"], "--device", "tpu"),
+    pytest.param(["--device", "cuda"], "--device", "no CUDA GPU", id="cuda-without-a-gpu",
+                 marks=pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")),
+    (["--resume", "--overwrite"], "--overwrite", "--resume"),
+    (["--eval-only"], "--eval-only", "--resume"),
+    (["--resume"], "--resume", "no checkpoint"),
+    (["--run-dir", "{file}"], "--run-dir", "is a file"),
+    (["--run-dir", "{file}/run"], "--run-dir", "cannot be made"),
+    (REACHING + [os.path.join(SLOTS_DIR, "BlockLifting_slate.pt")], "--slots-checkpoint", "BlockLifting frames"),
+    (REACHING + [os.path.join(SLOTS_DIR, "Shapes2D_slate_cnn.pt")], "--slots-checkpoint", "Shapes2D frames"),
+    (REACHING + [os.path.join(SLOTS_DIR, "ObjectReaching_slate.pt")], "--slots-checkpoint", "earlier ObjectReaching"),
+    (REACHING + ["{file}.missing"], "--slots-checkpoint", "not found"),
+]
+
+
+@pytest.mark.parametrize("flags,flag,reason", BAD_INPUTS)
+def test_bad_input_is_refused_by_name_before_any_work(flags, flag, reason, tmp_path, capsys, signal_handlers_kept):
+    """Each bad flag value ends the command with one error line that names the flag and its value (or what is
+    wrong with it), and the disk is as it was: no run dir made, no file touched."""
+    (tmp_path / "file").write_text("not a folder")
+    flags = [f.replace("{file}", str(tmp_path / "file")) for f in flags]
+    before = disk_state(tmp_path)
+    message = refusal(["--env", "Shapes2D", "--agent", "ez-v2", "--run-dir", str(tmp_path / "run")] + TINY + flags,
+                      capsys)
+    assert flag in message and reason in message and "Traceback" not in message, message
+    assert disk_state(tmp_path) == before
+
+
+def test_a_run_dir_holding_a_run_is_kept_unless_resumed_or_overwritten(tmp_path, capsys, signal_handlers_kept):
+    args = ["--env", "Shapes2D", "--agent", "ez-v2", "--run-dir", str(tmp_path), "--env-steps", "30"] + TINY
+    (tmp_path / "notes.txt").write_text("the user's own file")
+    for held in (["checkpoint.pt"], ["progress.csv"], ["checkpoint.pt", "progress.csv"]):
+        for name in held:
+            (tmp_path / name).write_bytes(b"an earlier run's " + name.encode())
+        before = disk_state(tmp_path)
+        message = refusal(args, capsys)
+        assert all(x in message for x in held + ["--resume", "--overwrite"]), message
+        assert disk_state(tmp_path) == before
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "train.py")] + args, cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr and "--overwrite" in proc.stderr, proc.stderr
+    assert disk_state(tmp_path) == before
+    result = train.main(args + ["--overwrite"])
+    assert result["interrupted"] == 0 and result["env_steps"] >= 30
+    rows = read_csv(tmp_path / "progress.csv")
+    assert [int(r["env_steps"]) for r in rows] == [result["env_steps"]]  # the new run's rows alone
+    assert train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]["resumes"] == 0
+    assert (tmp_path / "notes.txt").read_text() == "the user's own file"
+
+
+def test_a_signal_during_a_checkpoint_write_waits_for_the_write(tmp_path, monkeypatch, signal_handlers_kept):
+    """A SIGTERM that arrives while a periodic checkpoint is written stops the run once it is written; a second one
+    during the emergency save is held too, so both saves finish and the run exits 143 with a checkpoint."""
+    writes, real_save = [], train.atomic_torch_save
+
+    def signalled_save(obj, path):
+        os.kill(os.getpid(), signal.SIGTERM)  # arrives while the checkpoint is being written
+        real_save(obj, path)
+        writes.append(obj["counters"]["env_steps"])
+
+    monkeypatch.setattr(train, "atomic_torch_save", signalled_save)
+    with pytest.raises(SystemExit) as e:
+        train.main(["--env", "Shapes2D", "--agent", "ez-v2", "--run-dir", str(tmp_path), "--env-steps", "100000"]
+                   + tiny(checkpoint_interval=10))
+    assert e.value.code == 128 + signal.SIGTERM
+    assert len(writes) == 2 and 10 <= writes[0] == writes[1] < 100000  # the periodic save, then the emergency one
+    assert train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]["env_steps"] == writes[0]
+    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]  # no temp file left behind
+
+
+def test_temp_files_of_killed_runs_are_removed_at_the_start(tmp_path):
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()  # its PID now names no running process
+    names = {"dead": f"checkpoint.pt.tmp{child.pid}", "own": f"progress.csv.tmp{os.getpid()}",
+             "alive": f"checkpoint.pt.tmp{os.getppid()}", "other": "notes.txt.tmp1"}
+    for name in names.values():
+        (tmp_path / name).write_bytes(b"half a file")
+    cfg = train.parse_config(["--env", "Shapes2D", "--agent", "ez-v2", "--run-dir", str(tmp_path)] + TINY)
+    assert train.open_run(cfg) == (None, "")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([names["alive"], names["other"]])
+
+
+def test_resume_refuses_a_slots_file_other_than_the_run_s(tmp_path, capsys, signal_handlers_kept, slots_ckpt):
+    slots_file = tmp_path / "slots.pt"
+    slots_file.write_bytes(open(slots_ckpt("Shapes2D"), "rb").read())
+    args = ["--env", "Shapes2D", "--slots-checkpoint", str(slots_file), "--run-dir", str(tmp_path / "run"),
+            "--env-steps", "30"] + TINY
+    train.main(args)
+    ck = train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))
+    assert ck["slots_sha256"] == train.file_sha256(str(slots_file))
+    original = slots_file.read_bytes()
+    blob = torch.load(slots_file, weights_only=True)
+    name = next(k for k, v in blob["state_dict"].items() if v.is_floating_point())
+    blob["state_dict"][name] += 0.01  # the same format, env and shapes: only the weights differ
+    torch.save(blob, slots_file)
+    before = disk_state(tmp_path / "run")
+    message = refusal(args + ["--resume"], capsys)
+    assert "--resume" in message and "not the file this run started with" in message, message
+    assert disk_state(tmp_path / "run") == before
+    slots_file.write_bytes(original)
+    resumed, _ = train.open_run(train.parse_config(args + ["--resume"]))
+    assert resumed["counters"] == ck["counters"]
+
+
+def kill_9(cmd, run_dir, at) -> int:
+    """Start cmd and SIGKILL it: at="write" the moment a checkpoint or CSV temp file shows up after its first
+    checkpoint (mid-write, when the poll catches one; else just after that write), or `at` seconds after the
+    start. Returns the exit status (-9, or 0 if it finished first)."""
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt, start = os.path.join(run_dir, "checkpoint.pt"), time.time()
+    first = os.path.getmtime(ckpt) if os.path.exists(ckpt) else None
+    while proc.poll() is None and time.time() < start + 240:
+        if at != "write":
+            if time.time() > start + at:
+                break
+        elif first is None:
+            first = os.path.getmtime(ckpt) if os.path.exists(ckpt) else None
+        elif any(common.TEMP_FILE.match(n) for n in os.listdir(run_dir)) or os.path.getmtime(ckpt) != first:
+            break
+        time.sleep(0.001)
+    proc.kill()
+    return proc.wait()
+
+
+def test_kill_9_at_any_moment_then_resume_loses_nothing_that_was_saved(tmp_path):
+    """kill -9 during a checkpoint write, then once more at a moment into the resumed run: every checkpoint left is
+    whole, and resuming to the end gives counters that owe no update, one CSV row per evaluation (none lost, none
+    twice) equal to the checkpoint's log, and no temp file. The last run goes on 32 env steps past the others, so its
+    fresh episodes (a resume drops those under way) end and fill the replay."""
+    args = ["--env", "Shapes2D", "--slots", "oracle"] + tiny(checkpoint_interval=8, eval_interval=8, replay_ratio=0.25)
+    cmd = [sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir", str(tmp_path),
+           "--env-steps", "40"] + args
+    assert kill_9(cmd, str(tmp_path), "write") == -signal.SIGKILL
+    saved = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]
+    kill_9(cmd + ["--resume"], str(tmp_path), random.Random(0).uniform(2, 9))  # in its start-up or its training
+    assert train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]["env_steps"] >= saved["env_steps"]
+    run_train(args + ["--env-steps", "72", "--resume"], tmp_path)
+    ck = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))
+    c, log, rows = ck["counters"], ck["log"], read_csv(tmp_path / "progress.csv")
+    assert c["env_steps"] >= 72 and c["updates"] == int((c["env_steps"] - 16) * 0.25) and 1 <= c["resumes"] <= 2
+    steps = [int(r["env_steps"]) for r in rows]
+    assert [s // 8 for s in steps] == list(range(1, c["env_steps"] // 8 + 1))  # one row per 8 steps: none lost or twice
+    assert steps[-1] == c["env_steps"]
+    assert [(int(r["env_steps"]), int(r["updates"])) for r in rows] == [(r["env_steps"], r["updates"]) for r in log]
+    assert not [n for n in os.listdir(tmp_path) if common.TEMP_FILE.match(n)]
+
+
+def test_a_slots_checkpoint_of_another_image_size_is_refused_before_any_work(tmp_path, capsys, signal_handlers_kept):
+    from minizero.slots import SLATE, SlateConfig, save_checkpoint
+    small = tmp_path / "small.pt"
+    save_checkpoint(str(small), SLATE(SlateConfig(image_size=32, vocab_size=16, num_slots=4, slot_dim=16, d_model=16)),
+                    {"env": "Shapes2D"})
+    message = refusal(["--env", "Shapes2D", "--slots-checkpoint", str(small), "--run-dir", str(tmp_path / "run"),
+                       "--env-steps", "30"] + TINY, capsys)
+    assert "32x32" in message and "64x64" in message, message
+    assert not (tmp_path / "run").exists()
