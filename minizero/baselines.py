@@ -60,7 +60,7 @@ from minizero.common import (StartError, atomic_write_text, check_device, config
                              signals_held, stop_like_ctrl_c)
 from minizero.selfplay import ORACLE_OBJECTS, check_slots_checkpoint, oracle_slots
 # the same slots, env options, CSV format and run-dir rules as ObjectZero's runs
-from minizero.train import (ABOVE_0, AT_LEAST_0, AT_LEAST_1, SHARE, SHIPPED_SLOTS, Range, check_ranges,
+from minizero.train import (ABOVE_0, AT_LEAST_0, AT_LEAST_1, SHARE, SHARED_RANGES, SHIPPED_SLOTS, Range, check_ranges,
                             check_resume_config, check_run_dir, make_envs, prepare_run_dir, write_csv)
 
 try:
@@ -153,10 +153,8 @@ GRID = {"lr": [1e-4, 3e-4, 1e-3], "n_steps": [128, 512], "batch_size": [32, 128]
 
 # Every numeric setting's range, from what it means (train.RANGES' form: the message's words for it).
 RANGES = {
-    "seed": (Range(0, 2**32 - 1), "numpy's seeds are 32-bit, not negative"),
-    "env_steps": (AT_LEAST_1, "env steps of the whole run"),
+    **SHARED_RANGES,
     "num_envs": (AT_LEAST_1, "parallel envs"),
-    "lr": (ABOVE_0, "the learning rate"),
     "n_steps": (AT_LEAST_1, "rollout steps per env per update"),
     "batch_size": (Range(2), "PPO normalises advantages per minibatch"),
     "n_epochs": (AT_LEAST_1, "passes over each rollout"),
@@ -165,16 +163,11 @@ RANGES = {
     "clip_range": (ABOVE_0, "PPO's clip epsilon; 0 would stop all policy learning"),
     "ent_coef": (AT_LEAST_0, "the entropy bonus; 0 = none"),
     "vf_coef": (AT_LEAST_0, "the value loss weight"),
-    "max_grad_norm": (ABOVE_0, "the gradient-norm clip; 0 would stop all learning"),
     "d_model": (AT_LEAST_1, "the Transformer's width"),
     "nhead": (AT_LEAST_1, "attention heads"),
     "num_layers": (AT_LEAST_1, "encoder layers"),
     "dim_feedforward": (AT_LEAST_1, "the feed-forward width"),
     "dropout": (SHARE, "the share of activations dropped"),
-    "eval_interval": (AT_LEAST_1, "env steps between evaluations"),
-    "eval_episodes": (AT_LEAST_1, "episodes per evaluation"),
-    "max_episode_steps": (AT_LEAST_0, "0 = the env's own time limit"),
-    "threads": (AT_LEAST_0, "0 = torch's default"),
 }
 
 

@@ -248,10 +248,20 @@ class Range:
 
 
 AT_LEAST_0, AT_LEAST_1, ABOVE_0, SHARE = Range(0), Range(1), Range(0, lo_open=True), Range(0, 1)
-# Every numeric setting's range, from what it means (the message's words for it).
-RANGES = {
+# The settings every runner has (train.py, baselines.py), with one meaning.
+SHARED_RANGES = {
     "seed": (Range(0, 2**32 - 1), "numpy's seeds are 32-bit, not negative"),
     "env_steps": (AT_LEAST_1, "env steps of the whole run"),
+    "lr": (ABOVE_0, "the learning rate"),
+    "max_grad_norm": (ABOVE_0, "the gradient-norm clip; 0 would stop all learning"),
+    "eval_interval": (AT_LEAST_1, "env steps between evaluations"),
+    "eval_episodes": (AT_LEAST_1, "episodes per evaluation"),
+    "max_episode_steps": (AT_LEAST_0, "0 = the env's own time limit"),
+    "threads": (AT_LEAST_0, "0 = torch's default"),
+}
+# Every numeric setting's range, from what it means (the message's words for it).
+RANGES = {
+    **SHARED_RANGES,
     "num_envs": (AT_LEAST_1, "self-play envs"),
     "num_simulations": (AT_LEAST_1, "search simulations per move"),
     "num_candidates": (AT_LEAST_1, "root actions the search considers"),
@@ -260,9 +270,7 @@ RANGES = {
     "num_unroll": (AT_LEAST_1, "dynamics steps per sample, the world model's training signal"),
     "td_steps": (AT_LEAST_1, "n of the n-step TD target"),
     "discount": (Range(0, 1, lo_open=True), "the per-step discount"),
-    "lr": (ABOVE_0, "the learning rate"),
     "weight_decay": (AT_LEAST_0, "0 = none"),
-    "max_grad_norm": (ABOVE_0, "the gradient-norm clip; 0 would stop all learning"),
     "replay_ratio": (ABOVE_0, "updates per env step"),
     "start_training": (AT_LEAST_0, "env steps before the first update"),
     "target_update_interval": (AT_LEAST_1, "updates between target-net refreshes"),
@@ -278,11 +286,7 @@ RANGES = {
     "wide_scale": (ABOVE_0, "the sigma multiplier of the wide candidates"),
     **{w: (AT_LEAST_0, "a loss weight; 0 = the term is off")
        for w in ("w_reward", "w_policy", "w_value", "w_consistency", "w_entropy")},
-    "eval_interval": (AT_LEAST_1, "env steps between evaluations"),
-    "eval_episodes": (AT_LEAST_1, "episodes per evaluation"),
     "checkpoint_interval": (AT_LEAST_1, "env steps between checkpoints"),
-    "max_episode_steps": (AT_LEAST_0, "0 = the env's own time limit"),
-    "threads": (AT_LEAST_0, "0 = torch's default"),
 }
 
 
@@ -617,7 +621,9 @@ def check_slots(cfg: Config) -> str:
         model = slots.load_checkpoint(cfg.slots_checkpoint, env=cfg.env)[0]
     except (OSError, ValueError) as e:
         raise StartError(str(e)) from e
-    size = make_envs(cfg, 1)[0].observation_space.shape[0]
+    env = make_envs(cfg, 1)[0]
+    size = env.observation_space.shape[0]
+    env.close()
     if model.cfg.image_size != size:
         raise StartError(f"{cfg.slots_checkpoint!r} was pretrained on {model.cfg.image_size}x{model.cfg.image_size} "
                          f"images but {cfg.env}'s are {size}x{size}: pass a slots checkpoint of {size}x{size} frames")

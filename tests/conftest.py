@@ -61,3 +61,15 @@ def interrupt_when(cmd: list[str], ready: str, sig: int) -> tuple[int, str]:
         proc.kill()  # the signal did not stop it: fail without leaving it running
         raise
     return proc.returncode, err
+
+
+def refused_by(main, argv, capsys) -> str:
+    """main(argv) (train.py's or baselines.py's) must exit with an error, not a traceback; the message it prints."""
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    code = e.value.code
+    assert code not in (0, None), code
+    if isinstance(code, str):  # SystemExit("error: ...") prints this one line and exits 1
+        assert code.startswith("error: "), code
+        return code
+    return capsys.readouterr().err  # the argument parser's own usage error (status 2)

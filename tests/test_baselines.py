@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 import torch
-from conftest import disk_state, interrupt_when
+from conftest import disk_state, interrupt_when, refused_by
 
 pytest.importorskip("stable_baselines3")
 
@@ -192,15 +192,7 @@ ORACLE = ["--env", "Shapes2D", "--slots", "oracle"]
 
 
 def refusal(argv, capsys) -> str:
-    """baselines.main(argv) must exit with an error, not a traceback; the message it prints."""
-    with pytest.raises(SystemExit) as e:
-        baselines.main(argv)
-    code = e.value.code
-    assert code not in (0, None), code
-    if isinstance(code, str):  # SystemExit("error: ...") prints this one line and exits 1
-        assert code.startswith("error: "), code
-        return code
-    return capsys.readouterr().err  # the argument parser's own usage error (status 2)
+    return refused_by(baselines.main, argv, capsys)
 
 
 BAD_INPUTS = [  # (flags, the flag the message must name, the value or reason it must give); TINY's rollout: 2 x 16

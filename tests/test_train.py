@@ -11,7 +11,7 @@ import time
 import pytest
 import torch
 
-from conftest import disk_state, interrupt_when
+from conftest import disk_state, interrupt_when, refused_by
 from minizero import common, mcts, selfplay, train
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -447,15 +447,7 @@ def test_no_root_noise_searches_continuous_actions_as_with_zero_gumbel():
 # during a write, temp files of killed runs, the slots file of a resumed run, kill -9 at any moment.
 # ----------------------------------------------------------------------------------------------
 def refusal(argv, capsys) -> str:
-    """train.main(argv) must exit with an error, not a traceback; the message it prints."""
-    with pytest.raises(SystemExit) as e:
-        train.main(argv)
-    code = e.value.code
-    assert code not in (0, None), code
-    if isinstance(code, str):  # SystemExit("error: ...") prints this one line and exits 1
-        assert code.startswith("error: "), code
-        return code
-    return capsys.readouterr().err  # the argument parser's own usage error (status 2)
+    return refused_by(train.main, argv, capsys)
 
 
 SLOTS_DIR = os.path.join(ROOT, "data", "slots")
