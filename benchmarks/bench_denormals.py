@@ -18,7 +18,7 @@ from minizero import gnn, train
 def main(path: str, updates: int = 5):
     torch.set_num_threads(1)
     ck = train.load_checkpoint(path)
-    cfg, device = train.Config(**ck["config"]), torch.device("cpu")
+    cfg, device = train.saved_config(ck["config"]), torch.device("cpu")
     net, target_net = gnn.make_net(ck["net_config"]), gnn.make_net(ck["net_config"])
     net.load_state_dict(ck["net"]), target_net.load_state_dict(ck["target_net"])
     replay = train.make_replay(cfg, net.config, ck["replay"]["obs"].shape[1:])

@@ -54,10 +54,7 @@ def load_agent(run_dir: str):
     if not os.path.exists(path):
         raise SystemExit(f"error: {run_dir!r} has no checkpoint.pt (train.py writes one every --checkpoint-interval)")
     ck = train.load_checkpoint(path)                                   # weights_only=True, format checked
-    try:
-        cfg = train.Config(**ck["config"])
-    except TypeError as e:
-        raise SystemExit(f"error: {path!r} was written by another version of train.py ({e})") from e
+    cfg = train.saved_config(ck["config"])
     if cfg.agent != "objectzero":
         raise SystemExit(f"error: {run_dir!r} is a {cfg.agent!r} agent; this evaluates ObjectZero (--agent objectzero)")
     if cfg.slots != "learned":

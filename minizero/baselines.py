@@ -56,12 +56,12 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from minizero.common import (StartError, atomic_write_text, check_device, configure_cpu, pick_device, signal_of,
-                             signals_held, stop_like_ctrl_c)
-from minizero.selfplay import ORACLE_OBJECTS, check_slots_checkpoint, oracle_slots
-# the same slots, env options, CSV format and run-dir rules as ObjectZero's runs
-from minizero.train import (ABOVE_0, AT_LEAST_0, AT_LEAST_1, SHARE, SHARED_RANGES, SHIPPED_SLOTS, Range, check_ranges,
-                            check_resume_config, check_run_dir, make_envs, prepare_run_dir, write_csv)
+from minizero.common import (ABOVE_0, AT_LEAST_0, AT_LEAST_1, SHARE, SHARED_RANGES, Range, StartError,
+                             atomic_write_text, check_device, check_ranges, check_resume_config, check_run_dir,
+                             configure_cpu, pick_device, prepare_run_dir, signal_of, signals_held, stop_like_ctrl_c)
+from minizero.selfplay import ORACLE_OBJECTS, check_slots_checkpoint, make_envs, oracle_slots
+# the same slots and CSV format as ObjectZero's runs
+from minizero.train import SHIPPED_SLOTS, write_csv
 
 try:
     from stable_baselines3 import PPO
@@ -420,8 +420,8 @@ def load_state(cfg: Config) -> dict:
 
 
 def open_run(cfg: Config) -> tuple[dict | None, nn.Module | None]:
-    """Everything that can refuse the run, checked before any work with the disk left as it was (train.check_run_dir,
-    load_state with --resume, the slots checkpoint), then the run dir made ready (train.prepare_run_dir). Returns
+    """Everything that can refuse the run, checked before any work with the disk left as it was (common.check_run_dir,
+    load_state with --resume, the slots checkpoint), then the run dir made ready (common.prepare_run_dir). Returns
     (the state to resume from or None, the frozen slots model on the CPU or None with --slots oracle)."""
     from minizero.slots import load_checkpoint
 

@@ -3,12 +3,16 @@ before any work, orphan temp files, stop signals)."""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
+import math
 import os
 import re
 import signal
+import sys
 import tempfile
 import threading
+from dataclasses import dataclass
 
 import torch
 
@@ -116,6 +120,97 @@ def make_writable(run_dir: str):
     except OSError as e:
         raise StartError(f"--run-dir {run_dir!r} cannot be made or written ({e.strerror or e}); pass a folder this "
                          f"run can write") from e
+
+# ----------------------------------------------------------------------------------------------------------------
+# Settings and run dirs: what train.py and baselines.py refuse before any work, and how a run dir is made ready
+# ----------------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Range:
+    """The values a numeric setting may take: lo..hi (None = unbounded), lo itself excluded when lo_open. A float
+    must also be finite."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+
+    def __contains__(self, x) -> bool:
+        if isinstance(x, float) and not math.isfinite(x):
+            return False
+        above = self.lo is None or (x > self.lo if self.lo_open else x >= self.lo)
+        return above and (self.hi is None or x <= self.hi)
+
+    def __str__(self) -> str:
+        if self.hi is None:
+            return f"{'>' if self.lo_open else '>='} {self.lo}"
+        return f"in {'(' if self.lo_open else '['}{self.lo}, {self.hi}]"
+
+
+AT_LEAST_0, AT_LEAST_1, ABOVE_0, SHARE = Range(0), Range(1), Range(0, lo_open=True), Range(0, 1)
+# The settings every runner has (train.py, baselines.py), with one meaning.
+SHARED_RANGES = {
+    "seed": (Range(0, 2**32 - 1), "numpy's seeds are 32-bit, not negative"),
+    "env_steps": (AT_LEAST_1, "env steps of the whole run"),
+    "lr": (ABOVE_0, "the learning rate"),
+    "max_grad_norm": (ABOVE_0, "the gradient-norm clip; 0 would stop all learning"),
+    "eval_interval": (AT_LEAST_1, "env steps between evaluations"),
+    "eval_episodes": (AT_LEAST_1, "episodes per evaluation"),
+    "max_episode_steps": (AT_LEAST_0, "0 = the env's own time limit"),
+    "threads": (AT_LEAST_0, "0 = torch's default"),
+}
+
+
+def flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def check_ranges(cfg, ranges: dict):
+    """Every setting named in ranges ({name: (Range, its meaning in words)}, e.g. train.RANGES) lies in its range;
+    cfg is a runner's dataclass config."""
+    for name, (allowed, meaning) in ranges.items():
+        v = getattr(cfg, name)
+        if v not in allowed:
+            raise ValueError(f"{flag(name)} must be {allowed} ({meaning}), got {v!r}")
+
+
+def check_resume_config(cfg, saved: dict, may_change: set):
+    """--resume takes its settings from the command line: refuse one that differs from the run's own (saved, a
+    config dict), except those in may_change. cfg is a runner's dataclass config."""
+    now = dataclasses.asdict(cfg)
+    diff = [k for k, v in saved.items() if k in now and k not in may_change and now[k] != v]
+    if diff:
+        flags = ", ".join(f"--{k.replace('_', '-')} {saved[k]!r} (given: {now[k]!r})" for k in diff)
+        raise ValueError(f"--resume: {cfg.run_dir} was trained with other settings: {flags}. Repeat the run's own "
+                         f"flags (only {', '.join(sorted(may_change))} may change)")
+
+
+RUN_FILES = ("checkpoint.pt", "progress.csv")  # a run dir holding either holds a run
+
+
+def check_run_dir(cfg, run_files: tuple[str, ...] = RUN_FILES):
+    """run_dir is a folder (or not there yet) and holds no run (none of run_files), unless --resume continues it or
+    --overwrite replaces it. cfg is a runner's dataclass config."""
+    d = cfg.run_dir
+    if os.path.exists(d) and not os.path.isdir(d):
+        raise StartError(f"--run-dir {d!r} is a file, not a folder; pass a folder (it is made if missing)")
+    held = [f for f in run_files if os.path.exists(os.path.join(d, f))]
+    if held and not (cfg.resume or cfg.overwrite):
+        raise StartError(f"--run-dir {d!r} already holds a run ({' and '.join(held)}); continue it with --resume "
+                         f"(and the run's own flags), replace it with --overwrite, or pass another --run-dir")
+
+
+def prepare_run_dir(cfg, run_files: tuple[str, ...] = RUN_FILES):
+    """Once nothing refuses the run: run_dir made and writable, the temp files of killed runs removed, and with
+    --overwrite the earlier run's run_files deleted. cfg is a runner's dataclass config."""
+    make_writable(cfg.run_dir)
+    orphans = remove_orphan_temp_files(cfg.run_dir)
+    if orphans:
+        print(f"removed {len(orphans)} temp files of killed runs from {cfg.run_dir}: {', '.join(orphans)}",
+              file=sys.stderr)
+    replaced = [f for f in run_files if cfg.overwrite and os.path.exists(os.path.join(cfg.run_dir, f))]
+    for f in replaced:
+        os.remove(os.path.join(cfg.run_dir, f))
+    if replaced:
+        print(f"--overwrite: deleted the earlier run's {' and '.join(replaced)} in {cfg.run_dir}", file=sys.stderr)
 
 
 class Interrupted(KeyboardInterrupt):

@@ -209,6 +209,18 @@ def _over(front, back):
             np.where(near, front[2], back[2]))
 
 
+def camera_pixels(points: np.ndarray, size: int) -> np.ndarray:
+    """Where world points [N, 3] (m) land in ObjectReaching's size x size frame: pixel (column, row) [N, 2], from the
+    camera's view and projection matrices (OpenGL, column-major) and the frame's aspect-dropping resize."""
+    import pybullet
+    view = np.array(pybullet.computeViewMatrixFromYawPitchRoll(**CAMERA)).reshape(4, 4).T
+    proj = np.array(pybullet.computeProjectionMatrixFOV(CAMERA_FOV, CAMERA_WH[0] / CAMERA_WH[1], CAMERA_NEAR,
+                                                        CAMERA_FAR)).reshape(4, 4).T
+    clip = np.c_[np.asarray(points, np.float64), np.ones(len(points))] @ (proj @ view).T      # [N, 4]
+    ndc = clip[:, :2] / clip[:, 3:]
+    return np.stack([(ndc[:, 0] + 1) / 2 * size, (1 - ndc[:, 1]) / 2 * size], axis=1)
+
+
 def _resize(img: np.ndarray, size: int, nearest: bool = False) -> np.ndarray:
     """OCRL's frame: PIL's bilinear resize to size x size (aspect not kept); nearest for masks."""
     from PIL import Image
@@ -673,7 +685,8 @@ def make_env(name: str, **kw) -> gym.Env:
 def collect_frames(name: str, num_frames: int, seed: int = 0, size: int = 64, progress: bool = True,
                    randomize_colors: str = "none", **env_kw) -> dict:
     """Roll a uniform random policy; frames uint8 [N, H, W, 3], masks uint8 [N, H, W], episode int32 [N]
-    (frames of one episode are consecutive, from its reset observation to its last one). randomize_colors:
+    (frames of one episode are consecutive, from its reset observation to its last one) and, where the env gives
+    info["object_state"] (ObjectReaching), state float32 [N, objects, features]. randomize_colors:
     ObjectReachingEnv's, for slot-pretraining data."""
     from tqdm import tqdm
     if randomize_colors != "none":
@@ -685,9 +698,13 @@ def collect_frames(name: str, num_frames: int, seed: int = 0, size: int = 64, pr
     out = {"frames": np.zeros((num_frames, size, size, 3), np.uint8),
            "masks": np.zeros((num_frames, size, size), np.uint8), "episode": np.zeros(num_frames, np.int32)}
     obs, info = env.reset(seed=seed)
+    if "object_state" in info:
+        out["state"] = np.zeros((num_frames, *info["object_state"].shape), np.float32)
     episode, done = 0, False
     for i in tqdm(range(num_frames), desc=f"collect {name}", disable=not progress):
         out["frames"][i], out["masks"][i], out["episode"][i] = obs, info["segmentation"], episode
+        if "state" in out:
+            out["state"][i] = info["object_state"]
         if done:
             (obs, info), episode, done = env.reset(), episode + 1, False
         else:

@@ -105,14 +105,19 @@ class PretrainArgs:
     """checkpoint to continue from (weights and step count; Adam restarts); the CSV log is appended to"""
 
 
-def load_frames(env: str, frames: int, seed: int, path: str = "", randomize_colors: str = "none") -> dict:
-    """Random-policy frames from minizero.envs (cached as npz under data/frames/, which git ignores)."""
+def load_frames(env: str, frames: int, seed: int, path: str = "", randomize_colors: str = "none",
+                need_state: bool = False) -> dict:
+    """Random-policy frames from minizero.envs (cached as npz under data/frames/, which git ignores); need_state:
+    a default-path cache without the objects' states (written before they were recorded) is collected again."""
     from minizero.envs import SCENES
     tag = {"none": "", "cubes": "_drcubes", "cubes+finger": "_drfinger", "all": "_dr"}[randomize_colors]
     scene = f"-{SCENES[env]}" if env in SCENES else ""
+    given = bool(path)
     path = path or os.path.join("data", "frames", f"{env}{scene}{tag}_{frames}_s{seed}.npz")
     if os.path.isfile(path):
-        return dict(np.load(path))
+        data = dict(np.load(path))
+        if given or not need_state or "state" in data:
+            return data
     from minizero.envs import collect_frames
     print(f"collecting {frames} random-policy frames of {env} (seed {seed}) -> {path}")
     data = collect_frames(env, frames, seed=seed, randomize_colors=randomize_colors)
@@ -362,6 +367,52 @@ def consistency(extractor: SlotsExtractor, frames: np.ndarray, masks: np.ndarray
     return same / max(total, 1)
 
 
+def distinct_slots(slots: torch.Tensor, same: float = 0.99) -> float:
+    """Mean number of distinct slots per image, slots [B, K, D]: slot k counts unless an earlier slot of the image has
+    cosine similarity above `same` with it (duplicates split one region between them, e.g. the background)."""
+    s = F.normalize(slots, dim=-1)
+    cos = (s @ s.transpose(1, 2)).tril(-1)                                     # [B, K, K], earlier slots only
+    return float((cos.max(dim=2).values <= same).float().sum(1).mean())
+
+
+def carried_slots(extractor: SlotsExtractor, frames: np.ndarray, episode: np.ndarray) -> np.ndarray:
+    """The agent's view of every frame: slots [N, K, D], each episode's slots carried from step to step."""
+    out = []
+    for e in np.unique(episode):
+        extractor.reset()
+        out += [extractor.step(frames[t:t + 1])[0].cpu().numpy() for t in np.flatnonzero(episode == e)]
+    return np.stack(out)
+
+
+def linear_probe(x: np.ndarray, y: np.ndarray, train: np.ndarray, ridge=(1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)) -> np.ndarray:
+    """Ridge regression from features x [N, F] to targets y [N, T], fitted on the rows where train [N] holds (its
+    penalty chosen on the last fifth of them), refitted on all of them; returns the predictions for every row."""
+    mu, sd = x[train].mean(0), x[train].std(0) + 1e-6
+    z = np.c_[(x - mu) / sd, np.ones(len(x))]
+    fit_rows = np.flatnonzero(train)
+
+    def solve(rows, lam):
+        a = z[rows].T @ z[rows] + lam * len(rows) * np.eye(z.shape[1])
+        return np.linalg.solve(a, z[rows].T @ y[rows])
+
+    cut = int(0.8 * len(fit_rows))
+    err = [np.abs(z[fit_rows[cut:]] @ solve(fit_rows[:cut], lam) - y[fit_rows[cut:]]).mean() for lam in ridge]
+    return z @ solve(fit_rows, ridge[int(np.argmin(err))])
+
+
+def fingertip_probe(extractor: SlotsExtractor, frames: np.ndarray, state: np.ndarray, episode: np.ndarray) -> dict:
+    """How well a linear map of the agent's slots (carried through each episode) finds the moving finger's tip in
+    the image: mean distance in pixels on the last quarter of the episodes, fitted on the rest; beside it the
+    distance of always guessing the mean position."""
+    from minizero.envs import camera_pixels
+    tip = camera_pixels(state[:, 0, 2:5] / 10.0, frames.shape[1])                     # [N, 2] (column, row)
+    x = carried_slots(extractor, frames, episode).reshape(len(frames), -1)
+    train = episode < np.quantile(np.unique(episode), 0.75)
+    pred = linear_probe(x, tip, train)
+    dist = lambda p: float(np.linalg.norm(p - tip[~train], axis=1).mean())
+    return {"fingertip_px": round(dist(pred[~train]), 3), "fingertip_px_mean_guess": round(dist(tip[train].mean(0)), 3)}
+
+
 def attention_figure(path: str, frames: np.ndarray, masks: torch.Tensor, title: str = "") -> None:
     """Paper Fig. 3/4 style: each row an observation, then each slot's mask over the image."""
     import matplotlib
@@ -389,7 +440,7 @@ def evaluate(args: EvaluateArgs) -> dict:
     torch.manual_seed(args.seed)                                               # fixed slot samples: repeatable numbers
     model, meta = load_checkpoint(args.checkpoint, device=args.device)
     env = meta.get("env", "ObjectReaching")
-    data = load_frames(env, args.frames, args.seed, args.frames_path)
+    data = load_frames(env, args.frames, args.seed, args.frames_path, need_state=env == "ObjectReaching")
     metrics = discovery_metrics(model, data["frames"], data["masks"])
     if env == "ObjectReaching":                                                # what the agent needs, by object
         owners = slot_owners(model, data["frames"])
@@ -398,6 +449,10 @@ def evaluate(args: EvaluateArgs) -> dict:
         metrics["background_share"] = {k: round(v, 4) for k, v in background_shares(owners, data["frames"],
                                                                                     data["masks"]).items()}
     extractor = SlotsExtractor(model, args.device)
+    extractor.reset()
+    metrics["distinct_slots"] = round(distinct_slots(extractor.step(data["frames"][:256])), 3)
+    if "state" in data:                                                        # ObjectReaching: the fingertip
+        metrics.update(fingertip_probe(extractor, data["frames"], data["state"], data["episode"]))
     for preinit in (True, False):
         key = "consistency_preinit" if preinit else "consistency_fresh"
         metrics[key] = consistency(extractor, data["frames"], data["masks"], data["episode"], args.episodes, preinit)
@@ -410,10 +465,15 @@ def evaluate(args: EvaluateArgs) -> dict:
     print("| checkpoint | held-out frames | FG-ARI | mBO | consistency (pre-init) | consistency (fresh) |")
     print(f"| {args.checkpoint} | {len(data['frames'])} | {metrics['fg_ari']:.3f} | {metrics['mbo']:.3f} | "
           f"{metrics['consistency_preinit']:.3f} | {metrics['consistency_fresh']:.3f} |")
+    print(f"distinct slots per image (the rest duplicate one of them): {metrics['distinct_slots']:.2f} of "
+          f"{model.cfg.num_slots}")
     print("best IoU per object id (1 = the robot):", metrics["best_iou_by_id"])
     if "best_iou_by_name" in metrics:
         print("best IoU by object (the blue cube is the target):", metrics["best_iou_by_name"])
         print("share of each part's pixels in the background's slot:", metrics["background_share"])
+    if "fingertip_px" in metrics:
+        print(f"fingertip from a linear probe of the slots: {metrics['fingertip_px']:.2f} px off "
+              f"(the mean position: {metrics['fingertip_px_mean_guess']:.2f} px)")
     print(f"figure: {figure}")
     metrics.update(checkpoint=args.checkpoint, env=env, heldout_frames=len(data["frames"]), heldout_seed=args.seed,
                    train_steps=meta.get("steps"), train_seconds=meta.get("seconds"), train_frames=meta.get("dataset_frames"))

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import math
 import os
 import random
 import signal
@@ -33,9 +32,10 @@ import torch
 import torch.nn.functional as F
 
 from minizero import gnn, targets
-from minizero.common import (StartError, atomic_torch_save, atomic_write_text, check_device, configure_cpu,
-                             file_sha256, make_writable, pick_device, remove_orphan_temp_files, signal_of,
-                             signals_held, stop_if_signalled, stop_like_ctrl_c)
+from minizero.common import (ABOVE_0, AT_LEAST_0, AT_LEAST_1, SHARE, SHARED_RANGES, Range, StartError, atomic_torch_save,
+                             atomic_write_text, check_device, check_ranges, check_resume_config, check_run_dir,
+                             configure_cpu, file_sha256, pick_device, prepare_run_dir, signal_of, signals_held,
+                             stop_if_signalled, stop_like_ctrl_c)
 from minizero.envs import ENVS
 from minizero.selfplay import Observer, SelfPlay, check_slots_checkpoint, evaluate, make_envs, run_search
 
@@ -125,10 +125,6 @@ class Config:
     """Prioritised replay exponent."""
     priority_beta: float = 0.4
     """Importance-weight exponent (weights clipped to [0.1, 1])."""
-    priority_reward: float = 0.0
-    """A sample's priority is |v - z| at its first step plus this times its unroll's largest reward error
-    |r_hat_k - r_k|; 0 = EZ-V2's value error alone. On Object Reaching state slots 1 made no difference over 4 seeds
-    (0.63 +- 0.25 vs 0.65 +- 0.26 at 30k): a failing run lacks rewarded steps, which no weighting adds."""
     value_max: float = 299.0
     """Value support: 51 bins over h(-value_max)..h(value_max) (EZ-V2 DMC: 299)."""
     zero_init_heads: bool = True
@@ -226,39 +222,6 @@ def parse_config(argv: list[str]) -> Config:
     return validate(cfg)
 
 
-@dataclass(frozen=True)
-class Range:
-    """The values a numeric setting may take: lo..hi (None = unbounded), lo itself excluded when lo_open. A float
-    must also be finite."""
-
-    lo: float | None = None
-    hi: float | None = None
-    lo_open: bool = False
-
-    def __contains__(self, x) -> bool:
-        if isinstance(x, float) and not math.isfinite(x):
-            return False
-        above = self.lo is None or (x > self.lo if self.lo_open else x >= self.lo)
-        return above and (self.hi is None or x <= self.hi)
-
-    def __str__(self) -> str:
-        if self.hi is None:
-            return f"{'>' if self.lo_open else '>='} {self.lo}"
-        return f"in {'(' if self.lo_open else '['}{self.lo}, {self.hi}]"
-
-
-AT_LEAST_0, AT_LEAST_1, ABOVE_0, SHARE = Range(0), Range(1), Range(0, lo_open=True), Range(0, 1)
-# The settings every runner has (train.py, baselines.py), with one meaning.
-SHARED_RANGES = {
-    "seed": (Range(0, 2**32 - 1), "numpy's seeds are 32-bit, not negative"),
-    "env_steps": (AT_LEAST_1, "env steps of the whole run"),
-    "lr": (ABOVE_0, "the learning rate"),
-    "max_grad_norm": (ABOVE_0, "the gradient-norm clip; 0 would stop all learning"),
-    "eval_interval": (AT_LEAST_1, "env steps between evaluations"),
-    "eval_episodes": (AT_LEAST_1, "episodes per evaluation"),
-    "max_episode_steps": (AT_LEAST_0, "0 = the env's own time limit"),
-    "threads": (AT_LEAST_0, "0 = torch's default"),
-}
 # Every numeric setting's range, from what it means (the message's words for it).
 RANGES = {
     **SHARED_RANGES,
@@ -279,7 +242,6 @@ RANGES = {
     "reanalyze_fraction": (SHARE, "the share of a batch re-searched"),
     "priority_alpha": (AT_LEAST_0, "the priority exponent; 0 = uniform sampling"),
     "priority_beta": (SHARE, "the importance-weight exponent; 0 = no correction, 1 = full"),
-    "priority_reward": (AT_LEAST_0, "0 = the value error alone"),
     "value_max": (ABOVE_0, "the value support spans -value_max..value_max"),
     "frame_stack": (AT_LEAST_1, "observations per state; 1 = one"),
     "head_width": (AT_LEAST_0, "0 = the slot size"),
@@ -288,18 +250,6 @@ RANGES = {
        for w in ("w_reward", "w_policy", "w_value", "w_consistency", "w_entropy")},
     "checkpoint_interval": (AT_LEAST_1, "env steps between checkpoints"),
 }
-
-
-def flag(name: str) -> str:
-    return "--" + name.replace("_", "-")
-
-
-def check_ranges(cfg, ranges: dict = RANGES):
-    """Every setting named in ranges (a table like RANGES) lies in its range; cfg is this Config or baselines.py's."""
-    for name, (allowed, meaning) in ranges.items():
-        v = getattr(cfg, name)
-        if v not in allowed:
-            raise ValueError(f"{flag(name)} must be {allowed} ({meaning}), got {v!r}")
 
 
 def check_budgets(cfg: Config):
@@ -328,7 +278,7 @@ def validate(cfg: Config) -> Config:
         raise ValueError(f"--preset {cfg.preset!r} is not known; choose one of {list(PRESETS)}")
     if cfg.optimizer not in ("adam", "adamw", "sgd"):
         raise ValueError(f"--optimizer {cfg.optimizer!r} is not known; choose adam, adamw or sgd")
-    check_ranges(cfg)
+    check_ranges(cfg, RANGES)
     check_budgets(cfg)
     check_device(cfg.device)
     if cfg.resume and cfg.overwrite:
@@ -440,7 +390,6 @@ def unroll_loss(net, replay: targets.Replay, idx, weights, tg: dict, cfg: Config
     out = net.initial_inference(D["obs"][idx].to(device))
     state = out.state
     terms = {k: torch.zeros(len(idx), device=device) for k in ("value", "reward", "policy", "consistency", "entropy")}
-    reward_error = torch.zeros(len(idx), device=device)  # the unroll's largest |r_hat - r|, for the priority
     for k in range(U + 1):
         if k > 0:
             out = net.recurrent_inference(scale_grad(state, 0.5), D["action"][rows[:, k - 1]].to(device))
@@ -448,7 +397,6 @@ def unroll_loss(net, replay: targets.Replay, idx, weights, tg: dict, cfg: Config
             r = D["reward"][rows[:, k - 1]].to(device)
             r_target = gnn.scalar_to_support(r, c.reward_support)
             terms["reward"] += -(r_target * F.log_softmax(out.reward_logits, -1)).sum(-1) * m_state[:, k]
-            reward_error = torch.maximum(reward_error, (out.reward.detach() - r).abs() * m_state[:, k])
             with torch.no_grad():  # encoder slots (frozen) or the online encoder, stop-gradient (SimSiam)
                 next_state = net.represent(D["obs"][rows[:, k]].to(device))
             terms["consistency"] += net.consistency_loss(state, next_state) * m_state[:, k]
@@ -472,7 +420,7 @@ def unroll_loss(net, replay: targets.Replay, idx, weights, tg: dict, cfg: Config
     per_sample = sum(w[k] * t for k, t in terms.items()) / (U + 1)
     total = (weights.to(device) * per_sample).mean()
     means = {k: t.mean() for k, t in terms.items()}
-    return total, means, priority + cfg.priority_reward * reward_error
+    return total, means, priority
 
 
 class Phases:
@@ -578,35 +526,16 @@ def load_checkpoint(path: str, formats: tuple[str, ...] = (TRAIN_FORMAT,)) -> di
     return ck
 
 
+def saved_config(saved: dict) -> Config:
+    """The Config of a checkpoint's config dict; settings this version no longer has are dropped (they shaped
+    training, not the saved net), settings added since take their defaults."""
+    known = {f.name for f in dataclasses.fields(Config)}
+    return Config(**{k: v for k, v in saved.items() if k in known})
+
+
 # What a resumed run may set anew; every other setting must be the checkpoint's.
 RESUME_MAY_CHANGE = {"resume", "run_dir", "env_steps", "eval_only", "eval_noise", "eval_episodes", "eval_interval",
                      "checkpoint_interval", "threads", "device", "overwrite"}
-
-
-def check_resume_config(cfg, saved: dict, may_change: set = RESUME_MAY_CHANGE):
-    """--resume takes its settings from the command line: refuse one that differs from the run's own (saved, a
-    config dict). cfg is a dataclass config (this Config, or baselines.py's)."""
-    now = dataclasses.asdict(cfg)
-    diff = [k for k, v in saved.items() if k in now and k not in may_change and now[k] != v]
-    if diff:
-        flags = ", ".join(f"--{k.replace('_', '-')} {saved[k]!r} (given: {now[k]!r})" for k in diff)
-        raise ValueError(f"--resume: {cfg.run_dir} was trained with other settings: {flags}. Repeat the run's own "
-                         f"flags (only {', '.join(sorted(may_change))} may change)")
-
-
-RUN_FILES = ("checkpoint.pt", "progress.csv")  # a run dir holding either holds a run
-
-
-def check_run_dir(cfg, run_files: tuple[str, ...] = RUN_FILES):
-    """run_dir is a folder (or not there yet) and holds no run (none of run_files), unless --resume continues it or
-    --overwrite replaces it. cfg is this Config or baselines.py's."""
-    d = cfg.run_dir
-    if os.path.exists(d) and not os.path.isdir(d):
-        raise StartError(f"--run-dir {d!r} is a file, not a folder; pass a folder (it is made if missing)")
-    held = [f for f in run_files if os.path.exists(os.path.join(d, f))]
-    if held and not (cfg.resume or cfg.overwrite):
-        raise StartError(f"--run-dir {d!r} already holds a run ({' and '.join(held)}); continue it with --resume "
-                         f"(and the run's own flags), replace it with --overwrite, or pass another --run-dir")
 
 
 def check_slots(cfg: Config) -> str:
@@ -634,7 +563,7 @@ def resume_checkpoint(cfg: Config, slots_sha256: str) -> dict:
     """The run's checkpoint, if it can be continued as asked: readable, the same settings, the same slots file."""
     try:
         ck = load_checkpoint(os.path.join(cfg.run_dir, "checkpoint.pt"))
-        check_resume_config(cfg, ck["config"])
+        check_resume_config(cfg, ck["config"], RESUME_MAY_CHANGE)
     except (OSError, ValueError) as e:
         raise StartError(str(e)) from e
     started = ck.get("slots_sha256", "")  # '' in checkpoints older than the hash
@@ -656,21 +585,6 @@ def open_run(cfg: Config) -> tuple[dict | None, str]:
         return ck, slots_sha256
     prepare_run_dir(cfg)
     return ck, slots_sha256
-
-
-def prepare_run_dir(cfg, run_files: tuple[str, ...] = RUN_FILES):
-    """Once nothing refuses the run: run_dir made and writable, the temp files of killed runs removed, and with
-    --overwrite the earlier run's run_files deleted. cfg is this Config or baselines.py's."""
-    make_writable(cfg.run_dir)
-    orphans = remove_orphan_temp_files(cfg.run_dir)
-    if orphans:
-        print(f"removed {len(orphans)} temp files of killed runs from {cfg.run_dir}: {', '.join(orphans)}",
-              file=sys.stderr)
-    replaced = [f for f in run_files if cfg.overwrite and os.path.exists(os.path.join(cfg.run_dir, f))]
-    for f in replaced:
-        os.remove(os.path.join(cfg.run_dir, f))
-    if replaced:
-        print(f"--overwrite: deleted the earlier run's {' and '.join(replaced)} in {cfg.run_dir}", file=sys.stderr)
 
 
 def train(cfg: Config) -> dict:

@@ -116,12 +116,12 @@ def export(train_checkpoint: str, out: str, slots_checkpoint: str = ""):
 
 def load_net(path: str, device: str = "cpu"):
     """A train.py checkpoint or an exported net -> (net, train Config, counters)."""
-    from minizero.train import TRAIN_FORMAT, Config, load_checkpoint
+    from minizero.train import TRAIN_FORMAT, load_checkpoint, saved_config
 
     ck = load_checkpoint(path, formats=(TRAIN_FORMAT, NET_FORMAT))
     net = gnn.make_net(ck["net_config"]).to(device)
     net.load_state_dict(ck["net"])
-    return net.eval(), Config(**ck["config"]), ck["counters"]
+    return net.eval(), saved_config(ck["config"]), ck["counters"]
 
 
 def evaluate_checkpoint(path: str, episodes: int = 16, steps=(1, 5, 10), stride: int = 5, seed: int = 20_000,

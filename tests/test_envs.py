@@ -452,3 +452,15 @@ def test_light_render_meshes_keep_each_finger_mesh_s_shape():
     np.testing.assert_allclose(light.reshape(-1, 3).min(0), lo, atol=0.004)
     np.testing.assert_allclose(light.reshape(-1, 3).max(0), hi, atol=0.004)
     assert len(finger.cluster_vertices(tri, 1e-7)) == len(np.unique(np.sort(tri.reshape(len(tri), -1), 1), axis=0))
+
+
+def test_object_reaching_frames_record_states_whose_fingertip_lands_on_the_finger_in_the_image():
+    """collect_frames keeps info["object_state"]; camera_pixels puts the recorded fingertip on the finger's pixels
+    (a wrong view, projection or axis order would put it metres, i.e. tens of pixels, away)."""
+    data = E.collect_frames("ObjectReaching", 60, seed=4, progress=False)
+    assert data["state"].shape == (60, 5, 14) and "state" not in E.collect_frames("Shapes2D", 5, progress=False)
+    tips = E.camera_pixels(data["state"][:, 0, 2:5] / 10.0, 64)                     # dm -> m
+    dist = [np.hypot(*(np.argwhere(m == E.SEG_FINGER)[:, ::-1] - tip).T).min()
+            for m, tip in zip(data["masks"], tips) if (m == E.SEG_FINGER).any()]
+    assert len(dist) > 50 and np.median(dist) < 1.0 and np.percentile(dist, 90) < 2.5
+    assert tips.std(0).min() > 2.0                                                  # the tip moves over the frames

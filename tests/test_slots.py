@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from minizero.pretrain_slots import EvaluateArgs, PretrainArgs, evaluate, load_frames, pretrain, warm_start
+from minizero.pretrain_slots import (EvaluateArgs, PretrainArgs, distinct_slots, evaluate, linear_probe, load_frames,
+                                     pretrain, warm_start)
 from minizero.slots import (DINOSAUR, SLATE, DinosaurConfig, SlateConfig, SlotAttention, SlotsExtractor, best_overlaps,
                             fg_ari, load_checkpoint, mean_best_overlap, save_checkpoint, slot_consistency, to_image)
 
@@ -355,3 +356,34 @@ def test_sequence_pretraining_trains_through_the_carried_slots(tmp_path):
     with pytest.raises(ValueError, match="seq_len"):
         pretrain(PretrainArgs(env="Synthetic", num_slots=4, vocab_size=16, slot_dim=16, steps=1, seq_len=0,
                               frames_path=str(frames), out=out, device="cpu"))
+
+
+def test_linear_probe_reads_a_linear_signal_on_held_out_rows_and_not_noise():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(600, 40))
+    train = np.arange(600) < 450
+    y = x[:, :2] @ np.array([[3.0, -1.0], [0.5, 2.0]]) + 10.0                       # linear in two features
+    err = np.abs(linear_probe(x, y, train)[~train] - y[~train]).mean()
+    assert err < 0.05
+    noise = rng.normal(size=(600, 2))                                               # unrelated to x
+    guess = np.abs(noise[train].mean(0) - noise[~train]).mean()
+    assert np.abs(linear_probe(x, noise, train)[~train] - noise[~train]).mean() > 0.95 * guess
+
+
+def test_evaluate_on_object_reaching_frames_reports_objects_and_the_fingertip_probe(tmp_path):
+    from minizero.envs import collect_frames
+    frames = tmp_path / "or.npz"
+    np.savez(frames, **collect_frames("ObjectReaching", 80, seed=2, size=32, progress=False))
+    out = str(tmp_path / "or.pt")
+    pretrain(PretrainArgs(env="ObjectReaching", model="slate", num_slots=4, vocab_size=16, slot_dim=16, steps=2,
+                          batch_size=4, eval_every=2, frames_path=str(frames), out=out, device="cpu"))
+    metrics = evaluate(EvaluateArgs(checkpoint=out, frames_path=str(frames), episodes=1, device="cpu"))
+    assert "finger" in metrics["best_iou_by_name"] and 0 <= metrics["background_share"]["finger"] <= 1
+    assert np.isfinite(metrics["fingertip_px"]) and metrics["fingertip_px_mean_guess"] > 1.0
+
+
+def test_distinct_slots_counts_duplicates_once():
+    base = torch.randn(2, 3, 16)
+    dup = torch.cat([base, base[:, :1] * 2.0, base[:, 1:2] + 1e-4], dim=1)       # 5 slots, 2 copies of earlier ones
+    assert distinct_slots(base) == 3.0 and distinct_slots(dup) == 3.0
+    assert distinct_slots(torch.ones(4, 6, 8)) == 1.0

@@ -366,28 +366,6 @@ def test_shapes2d_preset_sets_its_recipe_and_flags_still_override(tmp_path):
     assert cfg.replay_ratio == 0.5 and cfg.lr == 1e-3
 
 
-def test_priority_reward_adds_the_unroll_s_largest_reward_error():
-    import dataclasses
-
-    cfg = train.validate(train.Config(env="Shapes2D", slots="oracle", num_envs=1, num_simulations=2, num_candidates=2,
-                                      hidden=16, max_episode_steps=12, reanalyze_fraction=0.0, device="cpu"))
-    play = selfplay.SelfPlay(cfg, torch.device("cpu"), seed_offset=0)
-    torch.manual_seed(0)
-    net = train.gnn.make_net(train.net_config(cfg, play.envs[0], play.observer))  # zero-init heads: r_hat = 0
-    replay = train.make_replay(cfg, net.config, (5, 11))
-    gen, timers = torch.Generator().manual_seed(0), dict(encode=0.0, search=0.0, env=0.0)
-    while replay.size < 12:
-        play.step(net, replay, gen, timers)
-    assert int(replay.data["episode_end"][0]) >= 10  # one episode covers both unrolls below
-    replay.data["reward"].zero_()
-    replay.data["reward"][7] = 1.0  # paid on the step out of row 7: inside the unroll from row 5, not from row 0
-    idx, cpu = torch.tensor([0, 5]), torch.device("cpu")
-    tg = train.make_targets(replay, idx, net, cfg, 0, gen, cpu)
-    priority = lambda w: train.unroll_loss(net, replay, idx, torch.ones(2), tg,
-                                           dataclasses.replace(cfg, priority_reward=w), cpu)[2]
-    torch.testing.assert_close(priority(2.0) - priority(0.0), torch.tensor([0.0, 2.0]))
-
-
 def reaching_replay(**overrides):
     """A tiny ObjectReaching (state slots, continuous actions) run's config, net and a replay of self-play rows."""
     cfg = train.validate(train.Config(**{**dict(slots="state", num_envs=1, num_simulations=4, num_candidates=4,

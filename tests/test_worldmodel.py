@@ -61,6 +61,10 @@ def test_unroll_metrics_and_export_round_trip(tmp_path):
     net2, cfg2, counters = worldmodel.load_net(str(tmp_path / "net.pt"))
     assert counters == {"env_steps": 5} and cfg2.env == "Shapes2D"
     assert worldmodel.unroll_metrics(net2, Z, A, lengths, steps=(1, 3), stride=2) == rows
+    # a checkpoint of an earlier version, with a setting since removed and without one added since, still loads
+    old = dict(ck, config={**{k: v for k, v in vars(cfg).items() if k != "eval_noise"}, "priority_reward": 1.0})
+    torch.save(old, tmp_path / "old.pt")
+    assert worldmodel.load_net(str(tmp_path / "old.pt"))[1].eval_noise == train.Config().eval_noise
     (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="corrupt"):
         worldmodel.load_net(str(tmp_path / "bad.pt"))
