@@ -59,7 +59,7 @@ import torch.nn as nn
 from minizero.common import (ABOVE_0, AT_LEAST_0, AT_LEAST_1, SHARE, SHARED_RANGES, Range, StartError,
                              atomic_write_text, check_device, check_ranges, check_resume_config, check_run_dir,
                              configure_cpu, pick_device, prepare_run_dir, signal_of, signals_held, stop_like_ctrl_c)
-from minizero.selfplay import ORACLE_OBJECTS, check_slots_checkpoint, make_envs, oracle_slots
+from minizero.selfplay import ORACLE_OBJECTS, check_slots_checkpoint, check_slots_image_size, make_envs, oracle_slots
 # the same slots and CSV format as ObjectZero's runs
 from minizero.train import SHIPPED_SLOTS, write_csv
 
@@ -432,6 +432,7 @@ def open_run(cfg: Config) -> tuple[dict | None, nn.Module | None]:
         if cfg.slots == "learned":
             check_slots_checkpoint(cfg)
             model_slots = load_checkpoint(cfg.slots_checkpoint, env=cfg.env)[0]
+            check_slots_image_size(cfg, model_slots)
     except (OSError, ValueError) as e:
         raise StartError(str(e)) from e
     prepare_run_dir(cfg, RUN_FILES)

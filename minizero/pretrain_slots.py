@@ -263,7 +263,7 @@ def pretrain(args: PretrainArgs) -> str:
     log_path = out.removesuffix(".pt") + ".csv"
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     start = time.time()
-    gen = torch.Generator().manual_seed(args.seed)
+    gen = torch.Generator().manual_seed(args.seed + first - 1)                # a resumed run draws new batches
     batch = lambda: to_image(train_frames[torch.randint(len(train_frames), (args.batch_size,), generator=gen)]).to(device)
 
     def sequence_loss():                                                       # T frames, slots carried over
@@ -367,11 +367,12 @@ def consistency(extractor: SlotsExtractor, frames: np.ndarray, masks: np.ndarray
     return same / max(total, 1)
 
 
-def distinct_slots(slots: torch.Tensor, same: float = 0.99) -> float:
-    """Mean number of distinct slots per image, slots [B, K, D]: slot k counts unless an earlier slot of the image has
-    cosine similarity above `same` with it (duplicates split one region between them, e.g. the background)."""
-    s = F.normalize(slots, dim=-1)
-    cos = (s @ s.transpose(1, 2)).tril(-1)                                     # [B, K, K], earlier slots only
+def distinct_slots(masks: torch.Tensor, same: float = 0.95) -> float:
+    """Mean number of distinct slots per image, masks [B, K, ...] (each slot's soft mask): slot k counts unless an
+    earlier slot's mask has cosine similarity above `same` with its own (duplicates split one region between them,
+    e.g. the background, and leave fewer slots for the objects)."""
+    m = F.normalize(masks.flatten(2), dim=-1)
+    cos = (m @ m.transpose(1, 2)).tril(-1)                                     # [B, K, K], earlier slots only
     return float((cos.max(dim=2).values <= same).float().sum(1).mean())
 
 
@@ -450,7 +451,7 @@ def evaluate(args: EvaluateArgs) -> dict:
                                                                                     data["masks"]).items()}
     extractor = SlotsExtractor(model, args.device)
     extractor.reset()
-    metrics["distinct_slots"] = round(distinct_slots(extractor.step(data["frames"][:256])), 3)
+    metrics["distinct_slots"] = round(distinct_slots(extractor.step(data["frames"][:256], return_masks=True)[1]), 3)
     if "state" in data:                                                        # ObjectReaching: the fingertip
         metrics.update(fingertip_probe(extractor, data["frames"], data["state"], data["episode"]))
     for preinit in (True, False):

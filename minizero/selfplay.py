@@ -64,6 +64,16 @@ def check_slots_checkpoint(cfg: Config):
             f"`python minizero/slots.py pretrain --env {cfg.env}` or pass --slots-checkpoint PATH")
 
 
+def check_slots_image_size(cfg: Config, model) -> None:
+    """Refuse a slot model pretrained on images of another size than cfg.env's observations."""
+    env = make_envs(cfg, 1)[0]
+    size = env.observation_space.shape[0]
+    env.close()
+    if model.cfg.image_size != size:
+        raise ValueError(f"{cfg.slots_checkpoint!r} was pretrained on {model.cfg.image_size}x{model.cfg.image_size} "
+                         f"images but {cfg.env}'s are {size}x{size}: pass a slots checkpoint of {size}x{size} frames")
+
+
 class Observer:
     """Env observations -> what the net reads: frozen slots (ObjectZero, §4.1), ground-truth slots
     (--slots oracle from info["segmentation"]; --slots state, info["object_state"]) or raw images (EZ-V2). Callers

@@ -37,7 +37,8 @@ from minizero.common import (ABOVE_0, AT_LEAST_0, AT_LEAST_1, SHARE, SHARED_RANG
                              configure_cpu, file_sha256, pick_device, prepare_run_dir, signal_of, signals_held,
                              stop_if_signalled, stop_like_ctrl_c)
 from minizero.envs import ENVS
-from minizero.selfplay import Observer, SelfPlay, check_slots_checkpoint, evaluate, make_envs, run_search
+from minizero.selfplay import (Observer, SelfPlay, check_slots_checkpoint, check_slots_image_size, evaluate,
+                               make_envs, run_search)
 
 
 @dataclass
@@ -547,15 +548,9 @@ def check_slots(cfg: Config) -> str:
 
     try:
         check_slots_checkpoint(cfg)
-        model = slots.load_checkpoint(cfg.slots_checkpoint, env=cfg.env)[0]
+        check_slots_image_size(cfg, slots.load_checkpoint(cfg.slots_checkpoint, env=cfg.env)[0])
     except (OSError, ValueError) as e:
         raise StartError(str(e)) from e
-    env = make_envs(cfg, 1)[0]
-    size = env.observation_space.shape[0]
-    env.close()
-    if model.cfg.image_size != size:
-        raise StartError(f"{cfg.slots_checkpoint!r} was pretrained on {model.cfg.image_size}x{model.cfg.image_size} "
-                         f"images but {cfg.env}'s are {size}x{size}: pass a slots checkpoint of {size}x{size} frames")
     return file_sha256(cfg.slots_checkpoint)
 
 

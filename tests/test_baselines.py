@@ -231,6 +231,17 @@ def test_bad_input_is_refused_by_name_before_any_work(flags, flag, reason, tmp_p
     assert disk_state(tmp_path) == before
 
 
+def test_a_slots_checkpoint_of_another_image_size_is_refused_before_any_work(tmp_path, capsys, signal_handlers_kept):
+    from minizero.slots import SLATE, SlateConfig, save_checkpoint
+    small = tmp_path / "small.pt"
+    save_checkpoint(str(small), SLATE(SlateConfig(image_size=32, vocab_size=16, num_slots=4, slot_dim=16, d_model=16)),
+                    {"env": "Shapes2D"})
+    message = refusal(["--env", "Shapes2D", "--slots-checkpoint", str(small), "--run-dir", str(tmp_path / "run")] + TINY,
+                      capsys)
+    assert "32x32" in message and "64x64" in message and "Traceback" not in message, message
+    assert not (tmp_path / "run").exists()
+
+
 def test_a_run_dir_holding_a_run_is_kept_unless_resumed_or_overwritten(tmp_path, capsys, signal_handlers_kept):
     """Any of model.zip, state.json, progress.csv in --run-dir is a run: refused (exit 1, one line naming the files
     and both ways on) with the disk as it was. --overwrite replaces that run; the user's other files stay, and the

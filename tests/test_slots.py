@@ -383,7 +383,7 @@ def test_evaluate_on_object_reaching_frames_reports_objects_and_the_fingertip_pr
 
 
 def test_distinct_slots_counts_duplicates_once():
-    base = torch.randn(2, 3, 16)
-    dup = torch.cat([base, base[:, :1] * 2.0, base[:, 1:2] + 1e-4], dim=1)       # 5 slots, 2 copies of earlier ones
-    assert distinct_slots(base) == 3.0 and distinct_slots(dup) == 3.0
-    assert distinct_slots(torch.ones(4, 6, 8)) == 1.0
+    masks = torch.rand(2, 3, 8, 8).softmax(1)
+    dup = torch.cat([masks, masks[:, :1] / 2, masks[:, 1:2] + 1e-4], dim=1)      # 5 slots, 2 copies of earlier ones
+    assert distinct_slots(masks) == 3.0 and distinct_slots(dup) == 3.0
+    assert distinct_slots(torch.full((4, 6, 8, 8), 1 / 6)) == 1.0                # uniform attention: one region
