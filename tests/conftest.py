@@ -73,3 +73,12 @@ def refused_by(main, argv, capsys) -> str:
         assert code.startswith("error: "), code
         return code
     return capsys.readouterr().err  # the argument parser's own usage error (status 2)
+
+
+def small_slots_checkpoint(tmp_path) -> str:
+    """A Shapes2D slots checkpoint pretrained (untrained here) on 32x32 images, where the env's are 64x64."""
+    from minizero.slots import SLATE, SlateConfig, save_checkpoint
+    path = str(tmp_path / "small.pt")
+    save_checkpoint(path, SLATE(SlateConfig(image_size=32, vocab_size=16, num_slots=4, slot_dim=16, d_model=16)),
+                    {"env": "Shapes2D"})
+    return path

@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 import torch
-from conftest import disk_state, interrupt_when, refused_by
+from conftest import disk_state, interrupt_when, refused_by, small_slots_checkpoint
 
 pytest.importorskip("stable_baselines3")
 
@@ -232,11 +232,8 @@ def test_bad_input_is_refused_by_name_before_any_work(flags, flag, reason, tmp_p
 
 
 def test_a_slots_checkpoint_of_another_image_size_is_refused_before_any_work(tmp_path, capsys, signal_handlers_kept):
-    from minizero.slots import SLATE, SlateConfig, save_checkpoint
-    small = tmp_path / "small.pt"
-    save_checkpoint(str(small), SLATE(SlateConfig(image_size=32, vocab_size=16, num_slots=4, slot_dim=16, d_model=16)),
-                    {"env": "Shapes2D"})
-    message = refusal(["--env", "Shapes2D", "--slots-checkpoint", str(small), "--run-dir", str(tmp_path / "run")] + TINY,
+    small = small_slots_checkpoint(tmp_path)
+    message = refusal(["--env", "Shapes2D", "--slots-checkpoint", small, "--run-dir", str(tmp_path / "run")] + TINY,
                       capsys)
     assert "32x32" in message and "64x64" in message and "Traceback" not in message, message
     assert not (tmp_path / "run").exists()

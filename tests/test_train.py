@@ -11,7 +11,7 @@ import time
 import pytest
 import torch
 
-from conftest import disk_state, interrupt_when, refused_by
+from conftest import disk_state, interrupt_when, refused_by, small_slots_checkpoint
 from minizero import common, mcts, selfplay, train
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -612,11 +612,8 @@ def test_kill_9_at_any_moment_then_resume_loses_nothing_that_was_saved(tmp_path)
 
 
 def test_a_slots_checkpoint_of_another_image_size_is_refused_before_any_work(tmp_path, capsys, signal_handlers_kept):
-    from minizero.slots import SLATE, SlateConfig, save_checkpoint
-    small = tmp_path / "small.pt"
-    save_checkpoint(str(small), SLATE(SlateConfig(image_size=32, vocab_size=16, num_slots=4, slot_dim=16, d_model=16)),
-                    {"env": "Shapes2D"})
-    message = refusal(["--env", "Shapes2D", "--slots-checkpoint", str(small), "--run-dir", str(tmp_path / "run"),
+    small = small_slots_checkpoint(tmp_path)
+    message = refusal(["--env", "Shapes2D", "--slots-checkpoint", small, "--run-dir", str(tmp_path / "run"),
                        "--env-steps", "30"] + TINY, capsys)
     assert "32x32" in message and "64x64" in message, message
     assert not (tmp_path / "run").exists()
