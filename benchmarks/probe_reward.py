@@ -1,136 +1,145 @@
-"""Does the learned Shapes2D reward know the game's rules on states it has not seen? A diagnostic.
+"""Could a reward head learn "this action touches the target" from a slot model's slots? (Object Reaching)
 
-Shapes2D rewards follow two rules: a move into a wall or another object costs -0.1 extra (a bump); pushing an
-object into the cross scores +1 (a goal). A model with these rules right, searched one step deep, plays the
-"one-step greedy" policy that scores +2.07 on the 30 evaluation episodes (random: -1.11). This probe scores a
-reward model on 300 fresh states (random layouts, 0-29 random moves in), for all 16 actions at once:
-- mean predicted reward of bump, plain and goal actions (true: -0.11, -0.01, +0.99);
-- how often its argmax action is a bump (random: ~0.27), and how often it finds the goal where there is one.
+Object Reaching pays 1 for touching the blue cube, so the agent's reward model has to tell, from the slots of one
+state and a candidate action, whether the action touches the target. This probe measures how well it could: one
+state per layout (N layouts, after a random 1-40 step prefix that touched nothing), 24 candidate actions each
+labelled by the true simulator (`ObjectReachingEnv.peek`; 16 uniform, 4 aimed at the target, 4 at random cubes).
+A reward `GNNHead` (transition form, 128 wide) is fitted with BCE on 10 %, 30 % and all of 4/5 of the layouts and
+scored on the other 1/5 by held-out AUC (0.5: no information). Inputs:
+- slate: the slots of the SLATE checkpoint `--slate`, pre-initialised from the previous frame as the agent runs it;
+  "slate, 2 frames" with the previous frame's slots first (--frame-stack 2);
+- mask: ground-truth mask slots (--slots oracle);
+- state: the simulator's object states (--slots state: fingertip, joint angles and velocities, cube centres and
+  colours), also without the joint velocities (this frame, or the previous and this one).
+--cache keeps the dataset so that inputs can be fitted one run at a time.
 
-Two uses:
-    python benchmarks/probe_reward.py runs/S2D_x/checkpoint.pt ...    # the reward head of train.py runs
-    python benchmarks/probe_reward.py --fit 8000 20000               # a fresh reward GNN fitted to N random
-                                                                     # transitions (oracle slots), supervised
-    python benchmarks/probe_reward.py --fit-buffer runs/S2D_x/checkpoint.pt   # ... fitted to a run's replay
-The fits use the CPU preset's transition-reward GNN (hidden 128), Adam 1e-3, batch 256, 3000 steps, one thread.
+    python benchmarks/probe_reward.py --layouts 4000 --slate data/slots/ObjectReaching-causalworld_slate.pt
+    python benchmarks/probe_reward.py --layouts 4000 --cache scratch/reward_4000.pt --inputs state slate
 """
 import argparse
-import copy
+import os
 import time
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
-from minizero import gnn
-from minizero.envs import make_env
 from minizero.selfplay import ORACLE_OBJECTS, oracle_slots
-from minizero.train import load_checkpoint
-from minizero.worldmodel import load_net
 
-NUM_ACTIONS = 16
-
-
-def oracle(frames) -> torch.Tensor:
-    return oracle_slots(np.stack([o for o, _ in frames]), np.stack([i["segmentation"] for _, i in frames]),
-                        ORACLE_OBJECTS["Shapes2D"])
+INPUTS = ("mask", "slate", "slate, 2 frames", "state", "state without velocities",
+          "state without velocities, 2 frames")
+SHIPPED_SLATE = "data/slots/ObjectReaching-causalworld_slate.pt"
 
 
-def test_states(n: int = 300):
-    """Oracle slots [n, 5, 11] of fresh states and the true reward of every action there [n, 16]."""
-    rng, frames, rewards = np.random.default_rng(1), [], []
-    for i in range(n):
-        env = make_env("Shapes2D")
-        obs, info = env.reset(seed=50_000 + i)       # seeds apart from training (0+) and evaluation (10_000+)
-        for _ in range(rng.integers(0, 30)):
-            obs, _, term, _, info = env.step(int(rng.integers(NUM_ACTIONS)))
-            if term:
-                obs, info = env.reset(seed=60_000 + i)
-        frames.append((obs, info))
-        rewards.append([copy.deepcopy(env).step(a)[1] for a in range(NUM_ACTIONS)])
-    return oracle(frames), torch.tensor(rewards)
+def auc(pos: torch.Tensor, neg: torch.Tensor) -> float:
+    """P(a positive scores above a negative), ties count half."""
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    d = pos[:, None] - neg[None]
+    return float((d > 0).float().mean() + 0.5 * (d == 0).float().mean())
 
 
-def random_transitions(n: int, seed: int = 0):
-    """n random-policy transitions: oracle slots, actions, rewards."""
-    rng, env = np.random.default_rng(seed), make_env("Shapes2D")
-    obs, info = env.reset(seed=seed)
-    frames, actions, rewards = [], [], []
-    for _ in range(n):
-        a = int(rng.integers(NUM_ACTIONS))
-        frames.append((obs, info)), actions.append(a)
-        obs, r, term, trunc, info = env.step(a)
-        rewards.append(r)
-        if term or trunc:
-            obs, info = env.reset(seed=int(rng.integers(2**31)))
-    return oracle(frames), torch.tensor(actions), torch.tensor(rewards, dtype=torch.float32)
+
+def reward_dataset(layouts: int, seed: int = 0, slate: str = SHIPPED_SLATE) -> dict:
+    """The probe's data: per layout one state after a random prefix that touched nothing and each kind of input
+    [layouts, objects or slots, D]: "mask" (--slots oracle, D 11), "slate" (the slots of the SLATE checkpoint `slate`,
+    pre-initialised from the previous frame; "slate, 2 frames" with the previous frame's slots first), "state"
+    (--slots state, D 14) and the state without its joint velocities (this frame, or the previous and this one).
+    Per candidate action (24 per layout): the action [n, 3], whether it touches the target ("label") and its
+    layout index ("layout")."""
+    from minizero import envs as E
+    from minizero.slots import SlotsExtractor
+    env, rng = E.make_env("ObjectReaching").unwrapped, np.random.default_rng(seed)
+    extractor = SlotsExtractor.from_checkpoint(slate, "cpu")
+    torch.manual_seed(seed)  # the SLATE slots' initial sample
+    out, n = {k: [] for k in INPUTS + ("action", "label", "layout")}, 0
+
+    def frame():  # one render: the image, the object states and the mask slots
+        obs, info = env._observe(False)
+        mask = oracle_slots(obs[None], info["segmentation"][None], ORACLE_OBJECTS["ObjectReaching"])[0]
+        return obs, torch.as_tensor(info["object_state"]), mask
+
+    while n < layouts:
+        env.reset(seed=seed * 100_000 + n)
+        if any(env._simulate(rng.uniform(-1, 1, 3))[2] for _ in range(int(rng.integers(1, 41)))):
+            continue  # touched a cube: that episode is over; draw again
+        prev_obs, prev_state, _ = frame()
+        if env._simulate(rng.uniform(-1, 1, 3))[2]:
+            continue
+        obs, state, mask = frame()
+        out["mask"].append(mask)
+        extractor.reset()
+        prev_slate = extractor.step(prev_obs[None])[0]
+        out["slate"].append(extractor.step(obs[None])[0])
+        out["slate, 2 frames"].append(torch.cat([prev_slate, out["slate"][-1]], -1))
+        out["state"].append(state)
+        out["state without velocities"].append(state[:, :11])
+        out["state without velocities, 2 frames"].append(torch.cat([prev_state[:, :11], state[:, :11]], -1))
+        cands = list(rng.uniform(-1, 1, (16, 3)))
+        for cube in [env._target] * 4 + list(rng.integers(0, 4, 4)):
+            point = env._cube_pos[cube] + rng.uniform(-0.04, 0.04, 3)
+            point[2] = max(point[2], 0.012)
+            q = E.finger_ik(point, q0=env.joint_positions(), restarts=1, iters=30)
+            cands.append(np.clip(E.joints_to_action(q), -1, 1))
+        for a in cands:
+            out["label"].append(float(env.peek(a)[1]))
+        out["action"].append(torch.as_tensor(np.stack(cands), dtype=torch.float32))
+        out["layout"] += [n] * len(cands)
+        n += 1
+    env.close()
+    data = {k: torch.cat(v) if k == "action" else torch.stack(v) if torch.is_tensor(v[0]) else torch.tensor(v)
+            for k, v in out.items()}
+    return data | {"slate_checkpoint": slate}
 
 
-@torch.no_grad()
-def reward_stats(net, states, true_r) -> dict:
-    """Mean predicted reward of bump / plain / goal actions, and how often the argmax action is a bump or a goal."""
-    n = len(states)
-    slots = net.initial_inference(states).state.repeat_interleave(NUM_ACTIONS, 0)
-    pred = net.recurrent_inference(slots, torch.arange(NUM_ACTIONS).repeat(n)).reward.view(n, NUM_ACTIONS)
-    bump, goal = true_r < -0.05, true_r > 0.5
-    best = pred.argmax(1)
-    return dict(bump=float(pred[bump].mean()), plain=float(pred[~bump & ~goal].mean()), goal=float(pred[goal].mean()),
-                picks_bump=float(bump[torch.arange(n), best].float().mean()), bump_share=float(bump.float().mean()),
-                finds_goal=float(goal[torch.arange(n), best][goal.any(1)].float().mean()),
-                goal_states=int(goal.any(1).sum()))
-
-
-def score(net, states, true_r) -> str:
-    r = reward_stats(net, states, true_r)
-    return (f"predicted bump {r['bump']:+.3f} plain {r['plain']:+.3f} goal {r['goal']:+.3f} | argmax is a bump "
-            f"{r['picks_bump']:.3f} (all actions {r['bump_share']:.3f}) | finds the goal {r['finds_goal']:.3f} "
-            f"({r['goal_states']} states have one)")
-
-
-def fit(slots, actions, rewards, tests, steps: int = 3000, batch: int = 256, log_every: int = 1000):
-    """A fresh transition-reward GNN fitted to (slots, action) -> reward alone; prints its score every log_every."""
-    c = gnn.NetConfig(num_actions=NUM_ACTIONS, num_slots=slots.shape[1], slot_dim=slots.shape[2], hidden=128,
-                      reward_from="transition", zero_init_heads=False)
-    torch.manual_seed(0)
-    net = gnn.make_net(c)
-    opt = torch.optim.Adam(net.reward_head.parameters(), lr=1e-3)
-    gen, t0 = torch.Generator().manual_seed(0), time.perf_counter()
-    for step in range(1, steps + 1):
-        i = torch.randint(0, len(slots), (batch,), generator=gen)
-        logits = net.predict_reward(None, net.represent(slots[i]), actions[i])
-        loss = -(gnn.scalar_to_support(rewards[i], c.reward_support) * F.log_softmax(logits, -1)).sum(-1).mean()
+def fit_reward_head(data: dict, key: str, share: float = 1.0, steps: int = 6000, seed: int = 0) -> dict:
+    """Fit a reward GNNHead (BCE) on data[key] and the actions of `share` of the training layouts (layout % 5 != 4);
+    held-out AUC on the layouts % 5 == 4."""
+    from minizero.gnn import GNNHead
+    X, A, y, layout = data[key].float(), data["action"], data["label"], data["layout"]  # X per layout, unscaled
+    test = layout % 5 == 4
+    train = torch.nonzero(~test & (layout % 100 < 100 * share))[:, 0]
+    torch.manual_seed(seed)
+    head = GNNHead(X.shape[-1], 128, 1, zero_init=False, action_dim=A.shape[-1], width=128)
+    opt = torch.optim.Adam(head.parameters(), 1e-3)
+    for _ in range(steps):
+        i = train[torch.randint(0, len(train), (256,))]
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(head(X[layout[i]], A[i])[:, 0], y[i])
         opt.zero_grad()
         loss.backward()
         opt.step()
-        if step % log_every == 0:
-            print(f"  step {step:5d} ({time.perf_counter() - t0:4.0f} s): {score(net, *tests)}", flush=True)
-    return net
+    with torch.no_grad():
+        score = torch.cat([head(X[layout[j:j + 4096]], A[j:j + 4096])[:, 0] for j in range(0, len(y), 4096)])
+    pos, neg = test & (y == 1), test & (y == 0)
+    return dict(train_positives=int(y[train].sum()), heldout_auc=auc(score[pos], score[neg]) if pos.any() else float("nan"))
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("checkpoints", nargs="*", help="train.py checkpoints (Shapes2D, --slots oracle)")
-    p.add_argument("--fit", type=int, nargs="*", default=[], help="fit on this many random transitions")
-    p.add_argument("--fit-buffer", nargs="*", default=[], help="fit on the replay of these checkpoints")
-    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--layouts", type=int, default=4000, help="states (one per layout), 24 candidate actions each")
+    p.add_argument("--steps", type=int, default=6000, help="Adam steps per fit")
+    p.add_argument("--cache", default="", help="keep the dataset in this .pt file and reuse it")
+    p.add_argument("--slate", default=SHIPPED_SLATE, help="the SLATE checkpoint of the slate inputs")
+    p.add_argument("--inputs", nargs="+", default=list(INPUTS), choices=INPUTS, help="the inputs to fit")
     a = p.parse_args()
     torch.set_num_threads(1)
-    tests = test_states()
-    for path in a.checkpoints:
-        net, cfg, counters = load_net(path)
-        if cfg.env != "Shapes2D" or cfg.slots != "oracle":
-            raise SystemExit(f"{path}: this probe reads oracle slots, so it needs a Shapes2D --slots oracle run")
-        print(f"{path} ({counters['env_steps']} env steps, {counters['updates']} updates): {score(net, *tests)}")
-    for n in a.fit:
-        slots, actions, rewards = random_transitions(n)
-        print(f"fit on {n} random transitions ({int((rewards > 0.5).sum())} goals):")
-        fit(slots, actions, rewards, tests, a.steps)
-    for path in a.fit_buffer:
-        R = load_checkpoint(path)["replay"]
-        rows = torch.arange(R["size"])
-        rows = rows[rows < R["episode_end"][rows]]      # rows that took an action
-        print(f"fit on the replay of {path}: {len(rows)} transitions ({int((R['reward'][rows] > 0.5).sum())} goals):")
-        fit(R["obs"][rows], R["action"][rows], R["reward"][rows], tests, a.steps)
+    t0 = time.perf_counter()
+    if a.cache and os.path.exists(a.cache):
+        data = torch.load(a.cache, weights_only=True)
+        if (len(data["layout"]) != 24 * a.layouts or data.get("slate_checkpoint") != a.slate
+                or set(data) != set(INPUTS + ("action", "label", "layout", "slate_checkpoint"))):
+            raise SystemExit(f"--cache {a.cache} holds another dataset (layouts, inputs or --slate); delete it "
+                             "or pass another path")
+    else:
+        data = reward_dataset(a.layouts, slate=a.slate)
+        if a.cache:
+            torch.save(data, a.cache + ".tmp")
+            os.replace(a.cache + ".tmp", a.cache)
+    print(f"{a.layouts} layouts, {len(data['label'])} candidates, {data['label'].mean():.4f} touch the target "
+          f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    for key in a.inputs:
+        fits = [fit_reward_head(data, key, share, a.steps) for share in (0.1, 0.3, 1.0)]
+        print(f"  {key:34s} held-out AUC " + ", ".join(f"{f['heldout_auc']:.3f} ({f['train_positives']} positives)"
+                                                   for f in fits), flush=True)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ def configure_cpu(threads: int = 0) -> None:
 
     Adam with weight decay shrinks weights that get no gradient (dead ReLU units) towards zero through the
     denormal range, where CPU float maths is many times slower. A 17.5k-step ObjectReaching checkpoint held 4.5k
-    such weights, and an update took 1.82 s with them against 0.20 s flushed (benchmarks/bench_denormals.py).
+    such weights, and an update took 1.82 s with them against 0.20 s flushed.
     """
     if threads:
         torch.set_num_threads(threads)
