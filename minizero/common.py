@@ -221,12 +221,18 @@ class Interrupted(KeyboardInterrupt):
         self.signum = signum
 
 
+LAST_STOP_SIGNAL = [signal.SIGINT]
+
+
 def stop_like_ctrl_c(signum, frame):
+    LAST_STOP_SIGNAL[0] = signum
     raise Interrupted(signum)
 
 
 def signal_of(e: KeyboardInterrupt) -> int:
-    return getattr(e, "signum", signal.SIGINT)  # a plain KeyboardInterrupt is Ctrl-C's
+    """The signal behind e. A library call that was waiting (Ray's ray.wait) may turn our exception into a plain
+    KeyboardInterrupt, so the handler's last signal decides; Ctrl-C's own KeyboardInterrupt counts as SIGINT."""
+    return getattr(e, "signum", LAST_STOP_SIGNAL[0])
 
 
 @contextlib.contextmanager

@@ -188,6 +188,10 @@ class SelfPlay:
         self.final = [None] * len(self.envs)  # (terminated, return, success) of an episode awaiting its last row
         self.returns = np.zeros(len(self.envs))
 
+    def close(self):
+        for env in self.envs:
+            env.close()
+
     @staticmethod
     def _new_episode():
         return {k: [] for k in ("obs", "action", "reward", "policy", "candidates", "root_value")}

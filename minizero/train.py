@@ -182,6 +182,12 @@ class Config:
     eval_only: bool = False
     """With --resume: evaluate the checkpoint in run_dir once with these evaluation flags (e.g. --eval-noise),
     print success rate and mean return, and train nothing."""
+    workers: int = 0
+    """Self-play Ray actors beside the learner, one CPU each (workers.py; pip install -r requirements-ray.txt);
+    0 = self-play and learning take turns in one process."""
+    ray_address: str = ""
+    """With --workers: the Ray cluster to join (`auto`, or the head's HOST:PORT from `ray start --head`); '' = a
+    local Ray started for the run."""
     threads: int = 1
     """torch CPU threads; 0 = torch's default. 1: small search batches gain nothing from more, and torch's
     thread pool stalls badly when another process shares the cores (benchmarks/RESULTS.md)."""
@@ -250,6 +256,7 @@ RANGES = {
     **{w: (AT_LEAST_0, "a loss weight; 0 = the term is off")
        for w in ("w_reward", "w_policy", "w_value", "w_consistency", "w_entropy")},
     "checkpoint_interval": (AT_LEAST_1, "env steps between checkpoints"),
+    "workers": (AT_LEAST_0, "self-play actors; 0 = none, one process"),
 }
 
 
@@ -300,6 +307,14 @@ def validate(cfg: Config) -> Config:
         raise ValueError(f"--policy-loss {cfg.policy_loss!r} is not known; choose improved or best")
     if cfg.eval_only and not cfg.resume:
         raise ValueError("--eval-only evaluates an existing checkpoint: add --resume and its --run-dir")
+    if cfg.ray_address and not cfg.workers:
+        raise ValueError(f"--ray-address {cfg.ray_address!r} joins a cluster for self-play actors: add --workers N")
+    if cfg.workers:
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ValueError("--workers needs Ray: pip install -r requirements-ray.txt (or drop --workers to run "
+                             "in one process)") from None
     if not cfg.run_dir:
         cfg.run_dir = os.path.join("runs", f"{cfg.env}_{cfg.agent}_s{cfg.seed}")
     if cfg.slots not in ("learned", "oracle", "oracle-map", "state", "state-pose"):
@@ -595,12 +610,14 @@ def train(cfg: Config) -> dict:
     if ck is not None:
         counters = dict(ck["counters"], resumes=ck["counters"]["resumes"] + 1)
     # Partial episodes are not in the buffer: a resumed run starts fresh episodes (new seeds).
-    play = SelfPlay(cfg, device, seed_offset=100 * counters["resumes"])
+    seed_offset = 100 * counters["resumes"]
+    play = None if cfg.workers else SelfPlay(cfg, device, seed_offset)  # with workers: Ray actors, below
     eval_envs = make_envs(cfg, min(cfg.eval_episodes, 8))
     eval_observer = Observer(cfg, device)  # its own slot state, loaded once for every evaluation
-    net = gnn.make_net(net_config(cfg, play.envs[0], play.observer)).to(device)
-    obs_shape = play.observer(play.obs[:1], play.aux[:1]).shape[1:]
-    play.observer.reset()
+    net = gnn.make_net(net_config(cfg, eval_envs[0], eval_observer)).to(device)
+    obs, info = eval_envs[0].reset(seed=0)
+    obs_shape = eval_observer(obs[None], np.asarray(info[eval_observer.info_key])[None]).shape[1:]
+    eval_observer.reset()
     c = net.config
     replay = make_replay(cfg, c, obs_shape)
     target_net = gnn.make_net(c).to(device)
@@ -621,6 +638,9 @@ def train(cfg: Config) -> dict:
               f"{'with' if cfg.eval_noise else 'without'} Gumbel noise)")
         return {"env_steps": counters["env_steps"], "updates": counters["updates"], "success_rate": success,
                 "mean_return": ret, "interrupted": 0}
+    if play is None:
+        from minizero.workers import RayPlay
+        play = RayPlay(cfg, net, seed_offset)
     total_updates = planned_updates(cfg)
     warmup = max(1, total_updates // 100) if cfg.optimizer == "sgd" else 0  # OZ-fork: 1% warm-up
 
@@ -713,6 +733,7 @@ def train(cfg: Config) -> dict:
             save()
     finally:
         bar.close()
+        play.close()
     result = {"env_steps": counters["env_steps"], "updates": counters["updates"], "success_rate": last_success,
               "csv": csv_path, "checkpoint": ckpt_path, "interrupted": interrupted}
     if interrupted:

@@ -459,6 +459,8 @@ BAD_INPUTS = [  # (flags, the flag the message must name, the value or reason it
     (["--start-training", "40000"], "--start-training", "40000"),
     (["--head-width", "-1"], "--head-width", "got -1"),
     (["--frame-stack", "0"], "--frame-stack", "got 0"),
+    (["--workers", "-1"], "--workers", "got -1"),
+    (["--ray-address", "auto"], "--ray-address", "--workers"),
     (["--agent", "alphazero"], "--agent", "alphazero"),
     (["--env", "Pong"], "--env", "ObjectReaching"),
     (["--preset", "gpu"], "--preset", "gpu"),

@@ -1,0 +1,64 @@
+"""Self-play in Ray actors (workers.py, `train.py --workers N`): what an actor hands back, and a tiny run on a
+local Ray with two actors that holds the replay ratio and resumes."""
+import dataclasses
+import os
+import signal
+import sys
+
+import pytest
+import torch
+
+from minizero import gnn, train, workers
+from minizero.selfplay import Observer, make_envs
+from conftest import ROOT, interrupt_when
+from test_train import TINY, read_csv, run_train, tiny
+
+
+def test_player_hands_back_whole_episodes_and_their_steps():
+    """An actor's chunk: at least the asked-for env steps, every finished episode whole (one more observation than
+    actions, as the replay stores it), and the results line up with the episodes."""
+    cfg = train.parse_config(["--env", "Shapes2D", "--slots", "oracle", "--run-dir", "unused"] + TINY)
+    env, observer = make_envs(cfg, 1)[0], Observer(cfg, torch.device("cpu"))
+    net = gnn.make_net(train.net_config(cfg, env, observer))
+    player = workers.Player(dataclasses.asdict(cfg), net.config.to_dict(), seed_offset=0)
+    steps, finished, episodes, timers = player.play_steps(net.state_dict(), 40)
+    assert steps >= 40 and len(episodes) == len(finished) >= 2         # 12-step episodes in 2 envs
+    for (ep, terminated), (ret, success) in zip(episodes, finished):
+        assert len(ep["obs"]) == len(ep["action"]) + 1 == len(ep["reward"]) + 1
+        assert abs(sum(ep["reward"]) - ret) < 1e-5
+        assert terminated == success or not terminated               # Shapes2D ends early only on the goal
+    assert timers["search"] > 0 and set(timers) == {"encode", "search", "env"}
+    # the weights sent are the ones played with: a net whose policy is all on one action plays only it
+    sd = {k: v.clone() for k, v in net.state_dict().items()}
+    sd["policy_head.out.bias"] = torch.tensor([50.0] + [0.0] * (len(sd["policy_head.out.bias"]) - 1))
+    _, _, episodes, _ = workers.Player(dataclasses.asdict(cfg), net.config.to_dict(), 0).play_steps(sd, 40)
+    played = [int(a) for ep, _ in episodes for a in ep["action"]]
+    assert played and set(played) == {0}
+
+
+def test_two_workers_on_a_local_ray_keep_the_replay_ratio_and_resume(tmp_path):
+    pytest.importorskip("ray")
+    args = ["--env", "Shapes2D", "--agent", "objectzero", "--slots", "oracle", "--workers", "2"] + TINY
+    run_train(args + ["--env-steps", "60"], tmp_path)
+    first = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]
+    run_train(args + ["--env-steps", "120", "--resume"], tmp_path)
+    ck = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))
+    c = ck["counters"]
+    assert 60 <= first["env_steps"] and 120 <= c["env_steps"] and c["resumes"] == 1
+    assert c["updates"] == int((c["env_steps"] - 16) * 0.5)         # the ratio owed, as in one process
+    assert ck["replay"]["size"] > 24                                # the actors' episodes reached the replay
+    rows = read_csv(tmp_path / "progress.csv")
+    assert int(rows[0]["env_steps"]) == first["env_steps"] and int(rows[-1]["env_steps"]) == c["env_steps"]
+    assert float(rows[-1]["time_search"]) > 0                       # the actors' timers are summed in
+    assert not any(n.startswith("checkpoint.pt.tmp") for n in os.listdir(tmp_path))
+
+
+def test_sigterm_with_workers_saves_and_says_so(tmp_path):
+    """ray.init installs its own SIGTERM exit and ray.wait turns our stop exception into a plain KeyboardInterrupt;
+    a run with workers must still save, exit 143 and say how to resume."""
+    pytest.importorskip("ray")
+    cmd = [sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir", str(tmp_path), "--env", "Shapes2D",
+           "--slots", "oracle", "--workers", "1", "--env-steps", "100000"] + tiny(checkpoint_interval=20)
+    code, err = interrupt_when(cmd, str(tmp_path / "checkpoint.pt"), signal.SIGTERM)
+    assert code == 143 and "interrupted: saved" in err and "(SIGTERM)" in err, (code, err[-2000:])
+    assert train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]["env_steps"] >= 20
