@@ -160,6 +160,10 @@ class NetConfig:
     zero_init_value: bool = True
     """zero the value output also for continuous actions (EZ-V2 does not; with returns <= 1 an untrained
     value head started at v = 20.8 on an ObjectReaching observation, and early TD targets inherit it)"""
+    zero_init_policy: bool = True
+    """zero a continuous policy's output (mu = 0) even with zero_init_heads off: a random last layer on slots of
+    a large norm saturates tanh(mu), and the first episodes then hold each joint at a limit (a SLATE-slot
+    ObjectReaching run: mean |a_1| 0.95, no cube touched in 12k env steps, nothing to learn from)"""
     reward_from: str = "next"
     """ObjectZero: 'next' = reward GNN on the predicted next slots (paper, EZ-V2) or 'transition' = reward GNN on
     the current slots with the action on every node and edge (MuZero's g(s, a)), for rewards the next state
@@ -222,6 +226,10 @@ class NetConfig:
                              f"got {self.stacked_frames}")
         if self.edges not in ("full", "knn"):
             raise ValueError(f"NetConfig.edges must be 'full' or 'knn', got {self.edges!r}")
+
+    @property
+    def zero_init_policy_head(self) -> bool:
+        return self.zero_init_heads or (self.continuous and self.zero_init_policy)
 
     @property
     def continuous(self) -> bool:
@@ -390,7 +398,7 @@ class ObjectZeroNet(_ZeroNet):
         self.value_head = GNNHead(c.slot_dim, c.hidden, c.value_support.num_bins,
                                   zero_init=c.zero_init_heads and (c.zero_init_value or not c.continuous), **kw)
         policy_out = 2 * c.action_dim if c.continuous else c.num_actions
-        self.policy_head = GNNHead(c.slot_dim, c.hidden, policy_out, zero_init=c.zero_init_heads, **kw)
+        self.policy_head = GNNHead(c.slot_dim, c.hidden, policy_out, zero_init=c.zero_init_policy_head, **kw)
 
     def _check_slots(self, slots: torch.Tensor, where: str):
         K, D = self.config.num_slots, self.config.slot_dim
@@ -502,7 +510,8 @@ class MonolithicNet(_ZeroNet):
         self.value_head = nn.Sequential(reduce(), bn_mlp(flat, c.head_hidden, c.value_support.num_bins,
                                                          zero_init=zero_value))
         policy_out, policy_hidden = (2 * c.action_dim, 64) if c.continuous else (c.num_actions, c.head_hidden)
-        self.policy_head = nn.Sequential(reduce(), bn_mlp(flat, policy_hidden, policy_out, zero_init=c.zero_init_heads))
+        self.policy_head = nn.Sequential(reduce(), bn_mlp(flat, policy_hidden, policy_out,
+                                                          zero_init=c.zero_init_policy_head))
         self.reward_head = nn.Sequential(reduce(), bn_mlp(flat, c.head_hidden, c.reward_support.num_bins,
                                                           zero_init=c.zero_init_heads))
         # SimSiam (EZ-V2 ProjectionNetwork / ProjectionHeadNetwork): only the predicted branch gets the head.

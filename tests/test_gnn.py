@@ -17,7 +17,7 @@ D, H = 16, 32  # small sizes keep the suite fast
 def oz_config(K, continuous=False, **kw):
     act = dict(action_dim=3) if continuous else dict(num_actions=5)
     # zero_init_heads=False: zeroed output layers would make the heads constant and the symmetry tests vacuous
-    return NetConfig(num_slots=K, slot_dim=D, hidden=H, zero_init_heads=False, **act, **kw)
+    return NetConfig(num_slots=K, slot_dim=D, hidden=H, zero_init_heads=False, zero_init_policy=False, **act, **kw)
 
 
 def random_action(cfg, B, seed=0):
@@ -405,3 +405,22 @@ def test_untrained_continuous_value_starts_at_zero(arch):
     assert torch.allclose(net.initial_inference(x).value, torch.zeros(4), atol=1e-5)
     net = make_net(NetConfig(arch=arch, action_dim=3, zero_init_value=False)).eval()
     assert net.initial_inference(x).value.abs().max() > 1e-3  # EZ-V2's continuous init
+
+
+@pytest.mark.parametrize("arch", ["objectzero", "monolithic"])
+def test_untrained_continuous_policy_spreads_its_actions_even_without_zero_init_heads(arch):
+    """zero_init_policy (default): with the other heads random (zero_init_heads off), slots of a large norm still
+    give mu = 0, so the first episodes' actions spread over [-1, 1] instead of sitting at a joint limit."""
+    from minizero.gnn import NetConfig, make_net, squashed_normal_sample
+    x = 3 * torch.randn(64, 10, 64) if arch == "objectzero" else torch.randint(0, 255, (64, 64, 64, 3), dtype=torch.uint8)
+
+    def actions(**kw):
+        net = make_net(NetConfig(arch=arch, action_dim=3, num_slots=10, zero_init_heads=False, **kw)).eval()
+        with torch.no_grad():
+            mu, sigma = net.initial_inference(x).policy
+        return mu, squashed_normal_sample(mu, sigma, 8, generator=torch.Generator().manual_seed(0))
+
+    mu, a = actions()
+    assert torch.equal(mu, torch.zeros_like(mu)) and a.abs().mean() < 0.7 and a.std() > 0.3
+    mu, _ = actions(zero_init_policy=False)
+    assert mu.abs().max() > 1e-3                                   # the flag is what zeroed it
