@@ -6,8 +6,11 @@ import sys
 import time
 
 import pytest
+import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if os.environ.get("PYTEST_XDIST_WORKER"):  # `pytest -n 2`: one torch thread per worker, or they wait on each other
+    torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")

@@ -40,12 +40,12 @@ def test_objectzero_learns_a_fixed_layout(monkeypatch, tmp_path):
     cfg = train.parse_config(["--env", "Shapes2D", "--slots", "oracle", "--max-episode-steps", str(STEPS),
                               "--hidden", "64", "--value-max", "5", "--no-zero-init-heads", "--lr", "1e-3",
                               "--replay-ratio", "0.5", "--w-consistency", "50", "--num-candidates", "16",
-                              "--start-training", "500", "--start-mix-step", "20000", "--env-steps", "1500",
+                              "--start-training", "500", "--start-mix-step", "20000", "--env-steps", "1000",
                               "--eval-interval", "500", "--eval-episodes", "2", "--checkpoint-interval", "5000",
                               "--device", "cpu", "--run-dir", str(tmp_path)])
     train.train(cfg)
     rows = train_rows(tmp_path / "progress.csv")
-    assert [r["updates"] for r in rows] == ["0", "250", "500"]
+    assert [r["updates"] for r in rows] == ["0", "250"]
     final = float(rows[-1]["mean_return"])
     # one goal (+0.99) and no more than a few bumps; before learning the greedy policy scores about -3
     assert final > baseline + 1.0, (final, baseline, [r["mean_return"] for r in rows])

@@ -10,7 +10,6 @@ from minizero.pretrain_slots import (EvaluateArgs, PretrainArgs, distinct_slots,
 from minizero.slots import (DINOSAUR, SLATE, DinosaurConfig, SlateConfig, SlotAttention, SlotsExtractor, best_overlaps,
                             fg_ari, load_checkpoint, mean_best_overlap, save_checkpoint, slot_consistency, to_image)
 
-torch.set_num_threads(2)
 TINY_SLATE = SlateConfig(image_size=32, vocab_size=16, num_slots=4, slot_dim=16, mlp_dim=32, d_model=16,
                          num_layers=1, num_heads=2)
 TINY_DINO = DinosaurConfig(image_size=32, num_slots=4, slot_dim=16, mlp_dim=32, decoder_dim=32, decoder_layers=2,

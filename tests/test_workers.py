@@ -1,5 +1,6 @@
 """Self-play in Ray actors (workers.py, `train.py --workers N`): what an actor hands back, and a tiny run on a
-local Ray with two actors that holds the replay ratio and resumes."""
+local Ray with two actors that holds the replay ratio and resumes. The Ray tests share one xdist worker
+(`pytest -n 2 --dist loadgroup`), so that two local Ray instances never start side by side."""
 import dataclasses
 import os
 import signal
@@ -36,6 +37,7 @@ def test_player_hands_back_whole_episodes_and_their_steps():
     assert played and set(played) == {0}
 
 
+@pytest.mark.xdist_group("ray")
 def test_two_workers_on_a_local_ray_keep_the_replay_ratio_and_resume(tmp_path):
     pytest.importorskip("ray")
     args = ["--env", "Shapes2D", "--agent", "objectzero", "--slots", "oracle", "--workers", "2"] + TINY
@@ -53,6 +55,7 @@ def test_two_workers_on_a_local_ray_keep_the_replay_ratio_and_resume(tmp_path):
     assert not any(n.startswith("checkpoint.pt.tmp") for n in os.listdir(tmp_path))
 
 
+@pytest.mark.xdist_group("ray")
 def test_sigterm_with_workers_saves_and_says_so(tmp_path):
     """ray.init installs its own SIGTERM exit and ray.wait turns our stop exception into a plain KeyboardInterrupt;
     a run with workers must still save, exit 143 and say how to resume."""
