@@ -300,6 +300,10 @@ class _ZeroNet(nn.Module):
         value = support_to_scalar(value_logits, self.config.value_support)
         return NetOutput(state, value, value_logits, torch.zeros_like(value), None, policy)
 
+    def initial_value(self, x: torch.Tensor) -> torch.Tensor:
+        """v(s) alone [B], as initial_inference gives it, without the policy head (the TD bootstrap of eq. 3)."""
+        return support_to_scalar(self.predict_value(self.represent(x)), self.config.value_support)
+
     def recurrent_inference(self, state: torch.Tensor, action: torch.Tensor) -> NetOutput:
         """One model step: next state, reward predicted from it (EZ-V2), then its value and policy."""
         next_state = self.dynamics(state, action)
@@ -427,6 +431,9 @@ class ObjectZeroNet(_ZeroNet):
         """Eq. 5: value logits [B, S_v] and policy (logits [B, A] or (mu, sigma)) of a slot state."""
         return self.value_head(state), self._policy(self.policy_head(state))
 
+    def predict_value(self, state: torch.Tensor) -> torch.Tensor:
+        return self.value_head(state)
+
     def predict_reward(self, next_state: torch.Tensor, state=None, action=None) -> torch.Tensor:
         """Reward logits [B, S_r] of the transition state --action--> next_state: from next_state (EZ-V2) or, with
         reward_from='transition', from (state, action)."""
@@ -543,6 +550,9 @@ class MonolithicNet(_ZeroNet):
     def predict(self, state: torch.Tensor):
         x = self.pred_block(state)
         return self.value_head(x), self._policy(self.policy_head(x))
+
+    def predict_value(self, state: torch.Tensor) -> torch.Tensor:
+        return self.value_head(self.pred_block(state))
 
     def predict_reward(self, next_state: torch.Tensor, state=None, action=None) -> torch.Tensor:
         return self.reward_head(next_state)

@@ -368,7 +368,7 @@ def make_targets(replay: targets.Replay, idx, target_net, cfg: Config, update: i
 
     def values_table(r):  # target-network value v(s) at buffer rows r [B, U+1]
         with torch.no_grad():
-            return target_net.initial_inference(D["obs"][r.flatten()].to(device)).value.reshape(r.shape).cpu()
+            return target_net.initial_value(D["obs"][r.flatten()].to(device)).reshape(r.shape).cpu()
 
     terminated = D["terminated"][idx]
     with phases("value targets"):

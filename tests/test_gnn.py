@@ -424,3 +424,15 @@ def test_untrained_continuous_policy_spreads_its_actions_even_without_zero_init_
     assert torch.equal(mu, torch.zeros_like(mu)) and a.abs().mean() < 0.7 and a.std() > 0.3
     mu, _ = actions(zero_init_policy=False)
     assert mu.abs().max() > 1e-3                                   # the flag is what zeroed it
+
+
+@pytest.mark.parametrize("arch", ["objectzero", "monolithic"])
+def test_initial_value_is_initial_inference_s_value(arch):
+    """The TD bootstrap reads v(s) through initial_value, which skips the policy head: the same numbers."""
+    from minizero.gnn import NetConfig, make_net
+    net = make_net(NetConfig(arch=arch, action_dim=3, zero_init_heads=False, zero_init_value=False)).eval()
+    x = torch.rand(5, 6, 64) if arch == "objectzero" else torch.randint(0, 255, (5, 64, 64, 3), dtype=torch.uint8)
+    with torch.no_grad():
+        v = net.initial_value(x)
+        assert v.abs().max() > 1e-3
+        torch.testing.assert_close(v, net.initial_inference(x).value)
