@@ -40,10 +40,8 @@ class Episodes:
 class Player:
     """One actor: SelfPlay with its own envs, observer, net copy and search generator (one torch thread)."""
 
-    def __init__(self, cfg: dict, net_config: dict, seed_offset: int):
-        from minizero.train import Config
-
-        self.cfg = Config(**cfg)
+    def __init__(self, cfg, net_config: dict, seed_offset: int):
+        self.cfg = cfg  # train.Config
         configure_cpu(self.cfg.threads)
         self.play = SelfPlay(self.cfg, torch.device("cpu"), seed_offset)
         self.net = gnn.make_net(net_config)
@@ -85,9 +83,8 @@ class RayPlay:
                 signal.signal(s, handler)
         self.ray, self.chunk = ray, chunk_steps(cfg)
         # the actors may start in another working directory (or machine): send them absolute paths
-        sent = dict(dataclasses.asdict(cfg), workers=0, resume=False)
-        if sent["slots_checkpoint"]:
-            sent["slots_checkpoint"] = os.path.abspath(sent["slots_checkpoint"])
+        sent = dataclasses.replace(cfg, workers=0, resume=False, slots_checkpoint=os.path.abspath(cfg.slots_checkpoint)
+                                   if cfg.slots_checkpoint else "")
         actor = ray.remote(num_cpus=1)(Player)
         self.actors = [actor.remote(sent, net.config.to_dict(), seed_offset + w * cfg.num_envs)
                        for w in range(cfg.workers)]

@@ -1,7 +1,6 @@
 """Self-play in Ray actors (workers.py, `train.py --workers N`): what an actor hands back, and a tiny run on a
 local Ray with two actors that holds the replay ratio and resumes. The Ray tests share one xdist worker
 (`pytest -n 2 --dist loadgroup`), so that two local Ray instances never start side by side."""
-import dataclasses
 import os
 import signal
 import sys
@@ -21,7 +20,7 @@ def test_player_hands_back_whole_episodes_and_their_steps():
     cfg = train.parse_config(["--env", "Shapes2D", "--slots", "oracle", "--run-dir", "unused"] + TINY)
     env, observer = make_envs(cfg, 1)[0], Observer(cfg, torch.device("cpu"))
     net = gnn.make_net(train.net_config(cfg, env, observer))
-    player = workers.Player(dataclasses.asdict(cfg), net.config.to_dict(), seed_offset=0)
+    player = workers.Player(cfg, net.config.to_dict(), seed_offset=0)
     steps, finished, episodes, timers = player.play_steps(net.state_dict(), 40)
     assert steps >= 40 and len(episodes) == len(finished) >= 2         # 12-step episodes in 2 envs
     for (ep, terminated), (ret, success) in zip(episodes, finished):
@@ -32,7 +31,7 @@ def test_player_hands_back_whole_episodes_and_their_steps():
     # the weights sent are the ones played with: a net whose policy is all on one action plays only it
     sd = {k: v.clone() for k, v in net.state_dict().items()}
     sd["policy_head.out.bias"] = torch.tensor([50.0] + [0.0] * (len(sd["policy_head.out.bias"]) - 1))
-    _, _, episodes, _ = workers.Player(dataclasses.asdict(cfg), net.config.to_dict(), 0).play_steps(sd, 40)
+    _, _, episodes, _ = workers.Player(cfg, net.config.to_dict(), 0).play_steps(sd, 40)
     played = [int(a) for ep, _ in episodes for a in ep["action"]]
     assert played and set(played) == {0}
 
