@@ -1,7 +1,7 @@
 """Acting (paper §3.2, §6): what the agent sees, the batched Gumbel search it acts with, self-play and evaluation.
 
 Observer turns env images into what the net reads: frozen slots (slots.py, §4.1), ground-truth object slots
-(`--slots oracle | oracle-map` from the masks, `--slots state | state-pose` from the simulator's state;
+(`--slots oracle` from the masks, `--slots state` from the simulator's state;
 diagnostics) or raw images (EZ-V2).
 SelfPlay steps several envs as one search batch and hands finished episodes to the replay; evaluate plays 30
 fixed-seed episodes without Gumbel noise (Fig. 2).
@@ -31,10 +31,9 @@ if TYPE_CHECKING:
 ORACLE_OBJECTS = {"Shapes2D": 5, "ObjectReaching": 5, "BlockLifting": 2}
 
 
-def oracle_slots(obs: np.ndarray, seg: np.ndarray, num_objects: int, grid: int = 0) -> torch.Tensor:
+def oracle_slots(obs: np.ndarray, seg: np.ndarray, num_objects: int) -> torch.Tensor:
     """Ground-truth slots from the simulator: one per object id, [E, N, 11] = present, centroid (y, x),
-    box (y0, y1, x0, x1) in [-1, 1], sqrt(area), mean RGB. What a perfect object encoder could give.
-    grid > 0 appends the object's mask average-pooled to grid x grid (its shape: [E, N, 11 + grid**2])."""
+    box (y0, y1, x0, x1) in [-1, 1], sqrt(area), mean RGB. What a perfect object encoder could give."""
     E, H, W = seg.shape
     m = torch.as_tensor(seg)[:, None] == torch.arange(1, num_objects + 1)[None, :, None, None]  # [E, N, H, W]
     mf, area = m.float(), m.sum((2, 3)).float()                                                # area [E, N]
@@ -50,10 +49,7 @@ def oracle_slots(obs: np.ndarray, seg: np.ndarray, num_objects: int, grid: int =
     (y0, y1), (x0, x1) = extent(m.any(3), ys), extent(m.any(2), xs)
     rgb = torch.einsum("enhw,ehwc->enc", mf, torch.as_tensor(obs).float() / 255) / denom[..., None]
     size = (area / (H * W)).sqrt()
-    out = torch.cat([torch.stack([present, cy, cx, y0, y1, x0, x1, size], -1), rgb], -1)
-    if grid:
-        out = torch.cat([out, torch.nn.functional.adaptive_avg_pool2d(mf, grid).flatten(2)], -1)
-    return out
+    return torch.cat([torch.stack([present, cy, cx, y0, y1, x0, x1, size], -1), rgb], -1)
 
 
 def check_slots_checkpoint(cfg: Config):
@@ -82,16 +78,15 @@ class Observer:
     a new episode starts by repeating its first observation."""
 
     def __init__(self, cfg: Config, device: torch.device):
-        self.device, self.extractor, self.oracle, self.grid = device, None, 0, 0
+        self.device, self.extractor, self.oracle = device, None, 0
         self.stack, self.frames, self.fresh = cfg.frame_stack, None, set()
-        # --slots state: all 14 numbers per object; state-pose: the first 11 (no joint velocities)
-        self.state_dims = {"state": 14, "state-pose": 11}.get(cfg.slots, 0) if cfg.agent == "objectzero" else 0
+        self.state_dims = 14 if cfg.agent == "objectzero" and cfg.slots == "state" else 0  # numbers per object
         self.info_key = "object_state" if self.state_dims else "segmentation"
         if self.state_dims:  # ObjectReaching only (train.validate)
             self.num_slots, self.slot_dim = 5, self.state_dims * self.stack
-        elif cfg.agent == "objectzero" and cfg.slots in ("oracle", "oracle-map"):
-            self.oracle, self.grid = ORACLE_OBJECTS[cfg.env], cfg.map_grid if cfg.slots == "oracle-map" else 0
-            self.num_slots, self.slot_dim = self.oracle, (11 + self.grid ** 2) * self.stack
+        elif cfg.agent == "objectzero" and cfg.slots == "oracle":
+            self.oracle = ORACLE_OBJECTS[cfg.env]
+            self.num_slots, self.slot_dim = self.oracle, 11 * self.stack
         elif cfg.agent == "objectzero":
             from minizero.slots import SlotsExtractor
 
@@ -114,7 +109,7 @@ class Observer:
         if self.state_dims:
             x = torch.tensor(aux[..., :self.state_dims], dtype=torch.float32, device=self.device)
         elif self.oracle:
-            x = oracle_slots(obs, aux, self.oracle, self.grid).to(self.device)
+            x = oracle_slots(obs, aux, self.oracle).to(self.device)
         elif self.extractor is None:  # a copy: the caller's obs array is overwritten by the next step
             x = torch.tensor(obs, device=self.device)
         else:

@@ -67,15 +67,9 @@ class Config:
     """Frozen slots extractor (objectzero only); default: the env's entry in SHIPPED_SLOTS."""
     slots: str = "learned"
     """learned (the frozen extractor above) | oracle (ground-truth object slots from the simulator's masks: an
-    upper bound that checks the learner apart from the encoder; not an image-only agent) | oracle-map (the same with
-    each object's mask pooled to --map-grid squared cells appended: the mask's shape, e.g. the finger's pose, as a
-    perfect segmentation of the image shows it) | state (ObjectReaching:
+    upper bound that checks the learner apart from the encoder; not an image-only agent) | state (ObjectReaching:
     each object's simulator state, envs.ObjectReachingEnv.object_states: fingertip, joint angles and velocities,
-    cube positions and colours; checks the learner where the masks' summary of the finger is too coarse) |
-    state-pose (the same without the joint velocities, 11 numbers per object: only what one image could show; with
-    --frame-stack 2 the net sees the motion as two poses)."""
-    map_grid: int = 8
-    """--slots oracle-map: each mask is average-pooled to map_grid x map_grid cells."""
+    cube positions and colours; checks the learner where the masks' summary of the finger is too coarse)."""
     env_steps: int = 30_000
     """Total environment steps (summed over self-play envs)."""
     num_envs: int = 4
@@ -145,10 +139,6 @@ class Config:
     """ObjectZero with --frame-stack n > 1: all (the dynamics predicts every frame of each slot, the older ones
     copies of the state's; consistency over all) | newest (the older frames are shifted along from the state and
     only the newest is predicted and compared: gnn.NetConfig.stacked_frames)."""
-    head_width: int = 0
-    """ObjectZero: node output width of the head GNNs (ReLU'd, summed over slots); 0 = slot size (OZ-fork)."""
-    residual_dynamics: bool = False
-    """ObjectZero: the dynamics GNN predicts each slot's change (C-SWM) instead of the next slots (paper eq. 4)."""
     wide_scale: float = 3.0
     """Continuous: sigma multiplier of the wide root candidates (EZ-V2 std_magnification: 3)."""
     w_reward: float = 1.0
@@ -251,7 +241,6 @@ RANGES = {
     "priority_beta": (SHARE, "the importance-weight exponent; 0 = no correction, 1 = full"),
     "value_max": (ABOVE_0, "the value support spans -value_max..value_max"),
     "frame_stack": (AT_LEAST_1, "observations per state; 1 = one"),
-    "head_width": (AT_LEAST_0, "0 = the slot size"),
     "wide_scale": (ABOVE_0, "the sigma multiplier of the wide candidates"),
     **{w: (AT_LEAST_0, "a loss weight; 0 = the term is off")
        for w in ("w_reward", "w_policy", "w_value", "w_consistency", "w_entropy")},
@@ -317,13 +306,11 @@ def validate(cfg: Config) -> Config:
                              "in one process)") from None
     if not cfg.run_dir:
         cfg.run_dir = os.path.join("runs", f"{cfg.env}_{cfg.agent}_s{cfg.seed}")
-    if cfg.slots not in ("learned", "oracle", "oracle-map", "state", "state-pose"):
-        raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned, oracle, oracle-map, state or state-pose")
-    if cfg.slots == "oracle-map" and not 1 <= cfg.map_grid <= 64:
-        raise ValueError(f"--map-grid {cfg.map_grid} must be in 1..64 (cells per side of each pooled mask)")
+    if cfg.slots not in ("learned", "oracle", "state"):
+        raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned, oracle or state")
     if cfg.slots != "learned" and cfg.agent != "objectzero":
         raise ValueError(f"--slots {cfg.slots} needs --agent objectzero (EZ-V2 reads pixels)")
-    if cfg.slots in ("state", "state-pose") and cfg.env != "ObjectReaching":
+    if cfg.slots == "state" and cfg.env != "ObjectReaching":
         raise ValueError(
             f"--slots {cfg.slots} is implemented for ObjectReaching only, not {cfg.env}; use --slots oracle")
     if cfg.agent == "objectzero" and not cfg.slots_checkpoint:
@@ -345,7 +332,7 @@ def net_config(cfg: Config, env, observer: Observer) -> gnn.NetConfig:
     value_support = gnn.Support(-cfg.value_max, cfg.value_max, 51)
     return gnn.NetConfig(arch="objectzero" if cfg.agent == "objectzero" else "monolithic",
                          value_support=value_support, zero_init_heads=cfg.zero_init_heads, reward_from=cfg.reward_from,
-                         residual_dynamics=cfg.residual_dynamics, head_width=cfg.head_width, **kw)
+                         **kw)
 
 
 # ----------------------------------------------------------------------------------------------

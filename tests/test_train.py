@@ -166,31 +166,6 @@ def test_oracle_slots_read_the_masks():
     assert torch.isclose(size, torch.tensor(8 / 64).sqrt())
     torch.testing.assert_close(s[0, 0, 8:], torch.tensor([1.0, 0.0, 0.2]))
     assert torch.equal(s[0, 1], torch.zeros(11))   # an absent object is all zeros
-    m = selfplay.oracle_slots(obs.numpy(), seg.numpy(), 2, grid=4)   # + each mask pooled to 4 x 4 cells of 2 x 2
-    torch.testing.assert_close(m[..., :11], s)
-    expect = torch.zeros(4, 4)
-    expect[0, 2:] = 1                              # object 1 fills cells (0, 2) and (0, 3), nothing else
-    torch.testing.assert_close(m[0, 0, 11:], expect.flatten())
-    assert m.shape == (1, 2, 27) and torch.equal(m[0, 1], torch.zeros(27))
-
-
-def test_oracle_map_slots_show_the_finger_s_pose_and_train(tmp_path):
-    """--slots oracle-map appends each pooled mask; the finger's map changes when it moves and a tiny run trains."""
-    with pytest.raises(ValueError, match="--map-grid 0 must be in 1..64"):
-        train.parse_config(["--slots", "oracle-map", "--map-grid", "0", "--run-dir", str(tmp_path)])
-    cfg = train.parse_config(["--slots", "oracle-map", "--map-grid", "4", "--run-dir", str(tmp_path)])
-    play = selfplay.SelfPlay(cfg, torch.device("cpu"), seed_offset=0)
-    x = play.observer(play.obs, play.aux)
-    assert x.shape == (cfg.num_envs, 5, 27)
-    torch.testing.assert_close(x[..., 11:].sum(-1) / 16, x[..., 7] ** 2)   # pooled mask sums to the area share
-    env = play.envs[0].unwrapped
-    for _ in range(3):
-        env._simulate([1.0, -1.0, 1.0])
-    obs, info = env._observe(False)
-    y = selfplay.oracle_slots(obs[None], info["segmentation"][None], 5, 4)[0]
-    assert (y[0, 11:] - x[0, 0, 11:]).abs().sum() > 0.05          # the finger moved: its map moved
-    run_train(["--slots", "oracle-map", "--map-grid", "4", "--env-steps", "40"] + TINY, tmp_path / "run")
-    assert train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))["net_config"]["slot_dim"] == 27
 
 
 def test_oracle_slots_need_objectzero(tmp_path):
@@ -229,28 +204,6 @@ def test_state_slots_are_the_env_s_object_states(tmp_path):
     assert train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))["net_config"]["slot_dim"] == 14
 
 
-def test_state_pose_slots_drop_the_joint_velocities(tmp_path):
-    """--slots state-pose: the state slots without their last 3 numbers (joint velocities); 2 frames show 2 poses."""
-    with pytest.raises(ValueError, match="--slots state-pose is implemented for ObjectReaching only"):
-        train.parse_config(["--env", "Shapes2D", "--slots", "state-pose", "--run-dir", str(tmp_path)])
-    cfg = train.parse_config(["--slots", "state-pose", "--frame-stack", "2", "--run-dir", str(tmp_path)])
-    play = selfplay.SelfPlay(cfg, torch.device("cpu"), seed_offset=0)
-    x0 = play.observer(play.obs, play.aux)
-    assert x0.shape == (cfg.num_envs, 5, 22) and play.observer.slot_dim == 22
-    torch.testing.assert_close(x0[..., 11:], torch.as_tensor(play.aux[..., :11]))
-    moved = play.aux.copy()
-    moved[:, 0, 11:] += 1.0                                # the velocities alone change: the slots do not see it
-    x1 = play.observer(play.obs, moved)
-    assert torch.equal(x1[..., :11], x0[..., 11:]) and torch.equal(x1[..., 11:], x0[..., 11:])
-    moved[:, 0, 8] += 0.5                                  # a joint angle changes: the newest frame shows it
-    x2 = play.observer(play.obs, moved)
-    assert torch.equal(x2[..., :11], x1[..., 11:])         # the older frame is the last observation
-    torch.testing.assert_close(x2[:, 0, 11 + 8], x1[:, 0, 11 + 8] + 0.5)
-    assert torch.equal(x2[:, 0, 11:19], x1[:, 0, 11:19])
-    run_train(["--slots", "state-pose", "--env-steps", "40"] + TINY, tmp_path / "run")
-    assert train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))["net_config"]["slot_dim"] == 11
-
-
 def test_stack_dynamics_newest_predicts_only_the_newest_frame(tmp_path):
     """--stack-dynamics newest with --frame-stack 2 builds a net whose dynamics shifts the older frame along; the
     default (all) predicts the whole stacked slot, as the documented 2-frame runs did."""
@@ -258,11 +211,11 @@ def test_stack_dynamics_newest_predicts_only_the_newest_frame(tmp_path):
         train.parse_config(["--stack-dynamics", "oldest", "--run-dir", str(tmp_path)])
     with pytest.raises(ValueError, match="--stack-dynamics newest needs --agent objectzero"):
         train.parse_config(["--agent", "ez-v2", "--stack-dynamics", "newest", "--run-dir", str(tmp_path)])
-    run_train(["--slots", "state-pose", "--frame-stack", "2", "--stack-dynamics", "newest", "--env-steps", "40"]
+    run_train(["--slots", "state", "--frame-stack", "2", "--stack-dynamics", "newest", "--env-steps", "40"]
               + TINY, tmp_path / "run")
     nc = train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))["net_config"]
-    assert nc["slot_dim"] == 22 and nc["stacked_frames"] == 2
-    cfg = train.parse_config(["--slots", "state-pose", "--frame-stack", "2", "--run-dir", str(tmp_path / "b")])
+    assert nc["slot_dim"] == 28 and nc["stacked_frames"] == 2
+    cfg = train.parse_config(["--slots", "state", "--frame-stack", "2", "--run-dir", str(tmp_path / "b")])
     play = selfplay.SelfPlay(cfg, torch.device("cpu"), seed_offset=0)
     assert train.net_config(cfg, play.envs[0], play.observer).stacked_frames == 1
 
@@ -457,7 +410,6 @@ BAD_INPUTS = [  # (flags, the flag the message must name, the value or reason it
     (["--env-steps", "many"], "--env-steps", "many"),
     (["--batch-size", "100000"], "--batch-size", "100000"),
     (["--start-training", "40000"], "--start-training", "40000"),
-    (["--head-width", "-1"], "--head-width", "got -1"),
     (["--frame-stack", "0"], "--frame-stack", "got 0"),
     (["--workers", "-1"], "--workers", "got -1"),
     (["--ray-address", "auto"], "--ray-address", "--workers"),
