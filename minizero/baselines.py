@@ -59,7 +59,8 @@ import torch.nn as nn
 from minizero.common import (ABOVE_0, AT_LEAST_0, AT_LEAST_1, SHARE, SHARED_RANGES, Range, StartError,
                              atomic_write_text, check_device, check_ranges, check_resume_config, check_run_dir,
                              configure_cpu, pick_device, prepare_run_dir, signal_of, signals_held, stop_like_ctrl_c)
-from minizero.selfplay import ORACLE_OBJECTS, check_slots_checkpoint, check_slots_image_size, make_envs, oracle_slots
+from minizero.selfplay import (ORACLE_OBJECTS, check_slots_checkpoint, check_slots_image_size, evaluation_episodes,
+                               make_envs, oracle_slots)
 # the same slots and CSV format as ObjectZero's runs
 from minizero.train import SHIPPED_SLOTS, write_csv
 
@@ -292,24 +293,7 @@ def make_ppo(cfg: Config, vec_env, device: torch.device) -> PPO:
 # ----------------------------------------------------------------------------------------------
 def evaluate(model: PPO, envs: list[SlotsObservation], episodes: int, deterministic: bool = True):
     """Success rate and mean return over `episodes` episodes seeded 10_000 + episode number (as train.py)."""
-    started = min(len(envs), episodes)
-    obs = np.stack([envs[i].reset(seed=10_000 + i)[0] for i in range(started)])  # [E, K, D]
-    active, returns, results = list(range(started)), np.zeros(started), []
-    while active:
-        actions, _ = model.predict(obs, deterministic=deterministic)
-        for i in list(active):
-            o, r, term, trunc, info = envs[i].step(actions[i])
-            returns[i] += r
-            obs[i] = o
-            if term or trunc:
-                results.append((bool(info.get("is_success", False)), returns[i]))
-                returns[i] = 0.0
-                if started < episodes:
-                    obs[i] = envs[i].reset(seed=10_000 + started)[0]
-                    started += 1
-                else:
-                    active.remove(i)
-    return float(np.mean([s for s, _ in results])), float(np.mean([r for _, r in results]))
+    return evaluation_episodes(envs, episodes, lambda obs, infos: model.predict(obs, deterministic=deterministic)[0])
 
 
 class EvalLog(BaseCallback):

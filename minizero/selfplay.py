@@ -231,6 +231,34 @@ class SelfPlay:
         return steps, finished
 
 
+def evaluation_episodes(envs, episodes: int, act, restarted=None) -> tuple[float, float]:
+    """Success rate and mean return over `episodes` episodes seeded 10_000 + episode number, the envs stepped as one
+    batch: act(obs [E, ...], infos) gives one action per env; restarted(ids) hears which envs began a new episode.
+    The one evaluation loop of train.py (ObjectZero, EZ-V2) and baselines.py (PPO)."""
+    started = min(len(envs), episodes)
+    first = [envs[i].reset(seed=10_000 + i) for i in range(started)]
+    obs, infos = np.stack([o for o, _ in first]), [info for _, info in first]
+    active, returns, results = list(range(started)), np.zeros(started), []
+    while active:
+        actions = act(obs, infos)
+        reset_ids = []
+        for i in list(active):
+            obs[i], r, term, trunc, infos[i] = envs[i].step(actions[i])
+            returns[i] += r
+            if term or trunc:
+                results.append((bool(infos[i].get("is_success", False)), returns[i]))
+                returns[i] = 0.0
+                if started < episodes:
+                    obs[i], infos[i] = envs[i].reset(seed=10_000 + started)
+                    started += 1
+                    reset_ids.append(i)
+                else:
+                    active.remove(i)
+        if reset_ids and restarted is not None:
+            restarted(reset_ids)
+    return float(np.mean([s for s, _ in results])), float(np.mean([r for _, r in results]))
+
+
 def evaluate(net, cfg: Config, observer: Observer, envs, gen) -> tuple[float, float]:
     """Success rate and mean return over cfg.eval_episodes episodes, no Gumbel noise (paper Fig. 2).
 
@@ -238,31 +266,10 @@ def evaluate(net, cfg: Config, observer: Observer, envs, gen) -> tuple[float, fl
     cfg.eval_noise acts as self-play does instead (Gumbel noise: a sample of the improved policy).
     """
     observer.reset()
-    E, n = len(envs), cfg.eval_episodes
-    started = min(E, n)
-    first = [envs[i].reset(seed=10_000 + i) for i in range(started)]
-    key = observer.info_key
-    obs, aux = np.stack([o for o, _ in first]), np.stack([info[key] for _, info in first])
-    active, returns, results = list(range(started)), np.zeros(started), []
-    while active:
-        x = observer(obs, aux)
+
+    def act(obs, infos):
+        x = observer(obs, np.stack([info[observer.info_key] for info in infos]))
         out = run_search(net, x, cfg, evaluation=not cfg.eval_noise, gen=gen)
-        reset_ids = []
-        for i in list(active):
-            o, r, term, trunc, info = envs[i].step(env_action(out, i))
-            returns[i] += r
-            obs[i], aux[i] = o, info[key]
-            if term or trunc:
-                results.append((bool(info.get("is_success", False)), returns[i]))
-                returns[i] = 0.0
-                if started < n:
-                    obs[i], info = envs[i].reset(seed=10_000 + started)
-                    aux[i] = info[key]
-                    started += 1
-                    reset_ids.append(i)
-                else:
-                    active.remove(i)
-        if reset_ids:
-            observer.reset(reset_ids)
-    success = float(np.mean([s for s, _ in results]))
-    return success, float(np.mean([r for _, r in results]))
+        return [env_action(out, i) for i in range(len(obs))]
+
+    return evaluation_episodes(envs, cfg.eval_episodes, act, observer.reset)
