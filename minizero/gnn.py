@@ -161,9 +161,9 @@ class NetConfig:
     """zero the value output also for continuous actions (EZ-V2 does not; with returns <= 1 an untrained
     value head started at v = 20.8 on an ObjectReaching observation, and early TD targets inherit it)"""
     zero_init_policy: bool = True
-    """zero a continuous policy's output (mu = 0) even with zero_init_heads off: a random last layer on slots of
-    a large norm saturates tanh(mu), and the first episodes then hold each joint at a limit (a SLATE-slot
-    ObjectReaching run: mean |a_1| 0.95, no cube touched in 12k env steps, nothing to learn from)"""
+    """zero a continuous policy's output (mu = 0) even with zero_init_heads off, so the first episodes' actions
+    spread over [-1, 1]: a random last layer on slots of a large norm saturates tanh(mu) and holds each joint at a
+    limit, and an episode that touches nothing teaches nothing"""
     reward_from: str = "next"
     """ObjectZero: 'next' = reward GNN on the predicted next slots (paper, EZ-V2) or 'transition' = reward GNN on
     the current slots with the action on every node and edge (MuZero's g(s, a)), for rewards the next state
