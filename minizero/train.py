@@ -538,7 +538,7 @@ def saved_config(saved: dict) -> Config:
 
 # What a resumed run may set anew; every other setting must be the checkpoint's.
 RESUME_MAY_CHANGE = {"resume", "run_dir", "env_steps", "eval_only", "eval_noise", "eval_episodes", "eval_interval",
-                     "checkpoint_interval", "threads", "device", "overwrite"}
+                     "checkpoint_interval", "threads", "device", "overwrite", "workers", "ray_address"}
 
 
 def check_slots(cfg: Config) -> str:

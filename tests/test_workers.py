@@ -37,12 +37,13 @@ def test_player_hands_back_whole_episodes_and_their_steps():
 
 
 @pytest.mark.xdist_group("ray")
-def test_two_workers_on_a_local_ray_keep_the_replay_ratio_and_resume(tmp_path):
+def test_a_run_resumed_with_two_workers_on_a_local_ray_keeps_the_replay_ratio(tmp_path):
     pytest.importorskip("ray")
-    args = ["--env", "Shapes2D", "--agent", "objectzero", "--slots", "oracle", "--workers", "2"] + TINY
+    """Started in one process, resumed with two actors (the workers may change on --resume, like --threads)."""
+    args = ["--env", "Shapes2D", "--agent", "objectzero", "--slots", "oracle"] + TINY
     run_train(args + ["--env-steps", "60"], tmp_path)
     first = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]
-    run_train(args + ["--env-steps", "120", "--resume"], tmp_path)
+    run_train(args + ["--workers", "2", "--env-steps", "120", "--resume"], tmp_path)
     ck = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))
     c = ck["counters"]
     assert 60 <= first["env_steps"] and 120 <= c["env_steps"] and c["resumes"] == 1
