@@ -1,5 +1,7 @@
 """worldmodel.py: C-SWM's Hits@1 / MRR on hand-built latents, held-out trajectories that replay, and the
 net-only export that loads back to the same network."""
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -73,10 +75,10 @@ def test_unroll_metrics_and_export_round_trip(tmp_path):
 
 
 def test_a_dynamics_that_changes_nothing_scores_exactly_nothing_moves():
-    cfg = train.validate(train.Config(env="Shapes2D", slots="oracle", max_episode_steps=12, hidden=16,
-                                      residual_dynamics=True, device="cpu"))
+    cfg = train.validate(train.Config(env="Shapes2D", slots="oracle", max_episode_steps=12, hidden=16, device="cpu"))
     observer = Observer(cfg, torch.device("cpu"))
-    net = gnn.make_net(train.net_config(cfg, make_env("Shapes2D"), observer)).eval()
+    nc = dataclasses.replace(train.net_config(cfg, make_env("Shapes2D"), observer), residual_dynamics=True)
+    net = gnn.make_net(nc).eval()
     last = net.dynamics_gnn.node_mlp[-1]
     torch.nn.init.zeros_(last.weight), torch.nn.init.zeros_(last.bias)  # s^ = s + 0: every unroll stays put
     Z, A, lengths = worldmodel.collect(cfg, observer, episodes=3)
