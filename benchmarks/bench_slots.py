@@ -1,7 +1,7 @@
 """Speed of the slots extractor (paper §4.1): SlotsExtractor.step images/s at batch 1 and 16, and SLATE
 pretraining steps/s at the shipped CPU preset. Not a test; prints a markdown table.
 
-    python benchmarks/bench_slots.py [--checkpoint data/slots/ObjectReaching-causalworld_slate.pt] [--threads 1]
+    python benchmarks/bench_slots.py [--checkpoint data/slots/ObjectReaching_slate.pt] [--threads 1]
 """
 import argparse
 import os
@@ -25,7 +25,7 @@ def rate(fn, items: int, seconds: float = 3.0) -> float:
 
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("--checkpoint", default="data/slots/ObjectReaching-causalworld_slate.pt")
+    parser.add_argument("--checkpoint", default="data/slots/ObjectReaching_slate.pt")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = default)")
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()

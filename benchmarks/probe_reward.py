@@ -13,7 +13,7 @@ scored on the other 1/5 by held-out AUC (0.5: no information). Inputs:
   colours), also without the joint velocities (this frame, or the previous and this one).
 --cache keeps the dataset so that inputs can be fitted one run at a time.
 
-    python benchmarks/probe_reward.py --layouts 4000 --slate data/slots/ObjectReaching-causalworld_slate.pt
+    python benchmarks/probe_reward.py --layouts 4000 --slate data/slots/ObjectReaching_slate.pt
     python benchmarks/probe_reward.py --layouts 4000 --cache scratch/reward_4000.pt --inputs state slate
 """
 import argparse
@@ -27,7 +27,7 @@ from minizero.selfplay import ORACLE_OBJECTS, oracle_slots
 
 INPUTS = ("mask", "slate", "slate, 2 frames", "state", "state without velocities",
           "state without velocities, 2 frames")
-SHIPPED_SLATE = "data/slots/ObjectReaching-causalworld_slate.pt"
+SHIPPED_SLATE = "data/slots/ObjectReaching_slate.pt"
 
 
 def auc(pos: torch.Tensor, neg: torch.Tensor) -> float:

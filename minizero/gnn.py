@@ -174,8 +174,7 @@ class NetConfig:
     stacked_frames: int = 1
     """ObjectZero: frames n stacked in each slot (oldest first, slot_dim = n x one frame's size) whose older
     n-1 frames the dynamics shifts along instead of predicting: it predicts only the newest frame, and the
-    consistency loss reads only that frame. 1 = predict the whole slot (the paper; also what train.py's
-    --stack-dynamics all does with stacked frames)"""
+    consistency loss reads only that frame. 1 = one frame per slot (the paper)"""
     num_slots: int = 6
     """ObjectZero: slots K per state (paper: 10)"""
     slot_dim: int = 64
@@ -188,8 +187,7 @@ class NetConfig:
     """ObjectZero: neighbours per slot when edges='knn'"""
     head_width: int = 0
     """ObjectZero: node output width of the reward / value / policy head GNNs, the layer that is ReLU'd and summed
-    over slots; 0 = slot_dim (OZ-fork, D = 192). With 11-dim oracle slots that is an 11-unit bottleneck, and on
-    ObjectReaching all but 1-4 of its units died (data/results/README.md)"""
+    over slots; 0 = slot_dim (OZ-fork, D = 192)"""
     image_size: int = 64
     """Monolithic: observation height = width (a multiple of 16)"""
     in_channels: int = 3

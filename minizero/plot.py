@@ -16,10 +16,10 @@ the reference every curve has to pass.
 
 Run:
     python minizero/plot.py --results data/results --out data/fig2.png [--table]
-    python minizero/plot.py --results data/results data/results/grid ...   # several folders: their runs merge
+    python minizero/plot.py --results data/results runs/grid ...  # several folders: their runs merge
     python minizero/plot.py --results data/results --table        # prints the table, draws no figure
 In code: `figure2(load_results("data/results"), "data/fig2.png")`; attention maps of a slots checkpoint:
-`attention_maps("data/slots/ObjectReaching-causalworld_slate.pt", frames, "maps.png")` (drawn by pretrain_slots.attention_figure).
+`attention_maps("data/slots/ObjectReaching_slate.pt", frames, "maps.png")` (drawn by pretrain_slots.attention_figure).
 """
 from __future__ import annotations
 
@@ -35,15 +35,18 @@ import numpy as np
 from minizero.pretrain_slots import attention_figure  # Fig. 3/4 figure: one helper, beside `evaluate`
 
 # Known names first, in the paper's legend order; anything else follows alphabetically.
-# "ObjectReaching-earlier-scene" holds the runs made before Object Reaching became CausalWorld's scene (envs.SCENES).
-ENV_ORDER = ["ObjectReaching", "ObjectReaching-earlier-scene", "BlockLifting", "Shapes2D"]
-METHOD_ORDER = ["objectzero", "ez-v2", "dreamerv3", "roca", "ocrl", "oc-ca", "oc-sa"]
+ENV_ORDER = ["ObjectReaching", "BlockLifting", "Shapes2D"]
+METHOD_ORDER = ["objectzero", "ez-v2", "dreamerv3", "roca", "ocrl", "oc-ca", "oc-sa", "objectzero-state",
+                "objectzero-oracle", "ocrl-oracle"]
+# The legend's name of each method folder (--labels overrides; a folder not listed is named by itself).
+METHOD_LABELS = {"objectzero": "ObjectZero (SLATE slots)", "ez-v2": "EZ-V2 (pixels)", "ocrl": "PPO, OCRL (SLATE slots)",
+                 "objectzero-state": "ObjectZero (simulator states)", "objectzero-oracle": "ObjectZero (ground-truth slots)",
+                 "ocrl-oracle": "PPO, OCRL (ground-truth slots)"}
 METRICS = {"success_rate": "success rate", "mean_return": "return"}
 # The uniform random policy, measured by `python benchmarks/bench_envs.py` (benchmarks/RESULTS.md): ObjectReaching
-# over 300 episodes (its return is its success: reward 1 for the target, 0 otherwise), the others on the 30 evaluation
+# over 1000 episodes (its return is its success: reward 1 for the target, 0 otherwise), the others on the 30 evaluation
 # episodes that train.py and baselines.py use.
-RANDOM_POLICY = {"ObjectReaching": {"success_rate": 0.260, "mean_return": 0.260},
-                 "ObjectReaching-earlier-scene": {"success_rate": 0.257, "mean_return": 0.257},
+RANDOM_POLICY = {"ObjectReaching": {"success_rate": 0.258, "mean_return": 0.258},
                  "BlockLifting": {"success_rate": 0.0, "mean_return": 2.58},
                  "Shapes2D": {"success_rate": 0.067, "mean_return": -1.11}}
 
@@ -66,7 +69,7 @@ def _ordered(names, known):
 
 def load_results(*roots: str) -> dict[str, dict[str, list[dict]]]:
     """{env: {method: [run, ...]}} of every seed CSV under each root (default data/results; the layout is in the
-    module docstring). Several roots merge, e.g. data/results/grid adds PPO's grid points as Shapes2D methods."""
+    module docstring). Several roots merge, e.g. runs/grid (baselines.py --grid) adds PPO's grid points as methods."""
     found: dict[str, dict[str, list]] = {}
     for root in roots or ("data/results",):
         paths = glob.glob(os.path.join(root, "*", "*", "seed*.csv")) + \
@@ -97,15 +100,17 @@ def figure2(results: dict, path: str | None = None, metrics=tuple(METRICS), num:
             reference: dict | None = None, labels: dict | None = None):
     """Paper Fig. 2: a row per metric, a column per task, a line (mean) and band (+-std) per method; reference
     ({env: {metric: level}}, e.g. RANDOM_POLICY) adds a dashed grey line per panel. labels ({method folder: name})
-    renames methods in the legend; the colour follows the name, so two folders with one name share a colour."""
+    renames methods in the legend (default METHOD_LABELS); the colour follows the name, so two folders with one name
+    share a colour."""
     import matplotlib.pyplot as plt
 
     if not results:
         raise ValueError("no runs to plot: expected data/results/<env>/<method>/seed<k>.csv files "
                          "(train.py / baselines.py progress.csv); run some first or pass --results DIR")
     envs = list(results)
-    name = {m: (labels or {}).get(m, m) for e in envs for m in results[e]}
-    methods = _ordered(set(name.values()), METHOD_ORDER)
+    labels = METHOD_LABELS if labels is None else labels
+    name = {m: labels.get(m, m) for e in envs for m in results[e]}
+    methods = _ordered(set(name.values()), [labels.get(m, m) for m in METHOD_ORDER])
     n = len(methods)  # one colour per method in every panel, distinct however many methods there are
     colors = {m: plt.cm.tab10(i) if n <= 10 else plt.cm.tab20(i) if n <= 20 else plt.cm.turbo(i / (n - 1))
               for i, m in enumerate(methods)}
@@ -180,8 +185,8 @@ class PlotArgs:
     methods: tuple[str, ...] = ()
     """keep only the method folders matching one of these shell patterns (e.g. '*_v8*' 'ocrl*'); () = all"""
     labels: tuple[str, ...] = ()
-    """METHOD=NAME pairs: the legend calls that method folder NAME (e.g. 'ocrl_cpu_v1=PPO (OCRL)'); folders given
-    one NAME share its colour"""
+    """METHOD=NAME pairs: the legend calls that method folder NAME (e.g. 'ocrl=PPO (OCRL)'); folders given one NAME
+    share its colour; () = METHOD_LABELS"""
     random: bool = True
     """draw the random policy's level (RANDOM_POLICY) in each panel; --no-random leaves it out"""
 
@@ -194,8 +199,8 @@ def main(argv: list[str] | None = None) -> str:
     args = tyro.cli(PlotArgs, args=argv)
     bad = [x for x in args.labels if "=" not in x]
     if bad:
-        raise SystemExit(f"error: --labels {bad} has no '='; give METHOD=NAME pairs, e.g. 'ocrl_cpu_v1=PPO (OCRL)'")
-    labels = dict(x.split("=", 1) for x in args.labels)
+        raise SystemExit(f"error: --labels {bad} has no '='; give METHOD=NAME pairs, e.g. 'ocrl=PPO (OCRL)'")
+    labels = dict(x.split("=", 1) for x in args.labels) if args.labels else None
     results = load_results(*args.results)
     if args.methods:  # keep the matching methods, and the tasks that still have one
         results = {env: {m: runs for m, runs in methods.items() if any(fnmatch.fnmatch(m, p) for p in args.methods)}

@@ -7,7 +7,7 @@ held-out FG-ARI / mBO, atomic checkpoints with the config); `evaluate` scores a 
 
 Run (either file works as the entry point):
     python minizero/slots.py pretrain --env ObjectReaching --model slate --minutes 45
-    python minizero/slots.py evaluate --checkpoint data/slots/ObjectReaching-causalworld_slate.pt
+    python minizero/slots.py evaluate --checkpoint data/slots/ObjectReaching_slate.pt
 """
 from __future__ import annotations
 
@@ -94,7 +94,7 @@ class PretrainArgs:
     randomize_colors: Literal["none", "cubes", "cubes+finger", "all"] = "none"
     """ObjectReaching: collect the frames with domain-randomised colours: of the cubes, the cubes and the finger,
     or all (cubes, finger, floor; envs.ObjectReachingEnv), so that the blue cube (and the finger) is not the same in
-    every frame (data/slots/README.md, "The blue cube")"""
+    every frame"""
     eval_every: int = 1000
     """steps between held-out FG-ARI evaluations and checkpoints"""
     device: str = "auto"
@@ -401,17 +401,23 @@ def linear_probe(x: np.ndarray, y: np.ndarray, train: np.ndarray, ridge=(1e-4, 1
     return z @ solve(fit_rows, ridge[int(np.argmin(err))])
 
 
-def fingertip_probe(extractor: SlotsExtractor, frames: np.ndarray, state: np.ndarray, episode: np.ndarray) -> dict:
-    """How well a linear map of the agent's slots (carried through each episode) finds the moving finger's tip in
-    the image: mean distance in pixels on the last quarter of the episodes, fitted on the rest; beside it the
-    distance of always guessing the mean position."""
-    from minizero.envs import camera_pixels
-    tip = camera_pixels(state[:, 0, 2:5] / 10.0, frames.shape[1])                     # [N, 2] (column, row)
-    x = carried_slots(extractor, frames, episode).reshape(len(frames), -1)
+def position_probes(extractor: SlotsExtractor, frames: np.ndarray, state: np.ndarray, episode: np.ndarray) -> dict:
+    """How well a linear map of the agent's slots (carried through each episode) finds the moving finger's tip and
+    the target (blue) cube in the image: mean distance in pixels on the last quarter of the episodes, fitted on the
+    rest; beside each, the distance of always guessing the mean position."""
+    from minizero.envs import COLORS, TARGET_COLOR, camera_pixels
+    n = len(frames)
+    target = np.abs(state[:, 1:, 5:8] - np.asarray(COLORS[TARGET_COLOR])).sum(-1).argmin(1)  # the blue cube's row
+    points = {"fingertip": state[:, 0, 2:5], "target": state[np.arange(n), 1 + target, 2:5]}  # in dm
+    x = carried_slots(extractor, frames, episode).reshape(n, -1)
     train = episode < np.quantile(np.unique(episode), 0.75)
-    pred = linear_probe(x, tip, train)
-    dist = lambda p: float(np.linalg.norm(p - tip[~train], axis=1).mean())
-    return {"fingertip_px": round(dist(pred[~train]), 3), "fingertip_px_mean_guess": round(dist(tip[train].mean(0)), 3)}
+    out = {}
+    for name, pos in points.items():
+        px = camera_pixels(pos / 10.0, frames.shape[1])                          # [N, 2] (column, row)
+        pred = linear_probe(x, px, train)
+        dist = lambda p: float(np.linalg.norm(p - px[~train], axis=1).mean())
+        out[f"{name}_px"], out[f"{name}_px_mean_guess"] = round(dist(pred[~train]), 3), round(dist(px[train].mean(0)), 3)
+    return out
 
 
 def attention_figure(path: str, frames: np.ndarray, masks: torch.Tensor, title: str = "") -> None:
@@ -453,7 +459,7 @@ def evaluate(args: EvaluateArgs) -> dict:
     extractor.reset()
     metrics["distinct_slots"] = round(distinct_slots(extractor.step(data["frames"][:256], return_masks=True)[1]), 3)
     if "state" in data:                                                        # ObjectReaching: the fingertip
-        metrics.update(fingertip_probe(extractor, data["frames"], data["state"], data["episode"]))
+        metrics.update(position_probes(extractor, data["frames"], data["state"], data["episode"]))
     for preinit in (True, False):
         key = "consistency_preinit" if preinit else "consistency_fresh"
         metrics[key] = consistency(extractor, data["frames"], data["masks"], data["episode"], args.episodes, preinit)
@@ -472,9 +478,10 @@ def evaluate(args: EvaluateArgs) -> dict:
     if "best_iou_by_name" in metrics:
         print("best IoU by object (the blue cube is the target):", metrics["best_iou_by_name"])
         print("share of each part's pixels in the background's slot:", metrics["background_share"])
-    if "fingertip_px" in metrics:
-        print(f"fingertip from a linear probe of the slots: {metrics['fingertip_px']:.2f} px off "
-              f"(the mean position: {metrics['fingertip_px_mean_guess']:.2f} px)")
+    for name in ("fingertip", "target"):
+        if f"{name}_px" in metrics:
+            print(f"{name} from a linear probe of the slots: {metrics[name + '_px']:.2f} px off "
+                  f"(the mean position: {metrics[name + '_px_mean_guess']:.2f} px)")
     print(f"figure: {figure}")
     metrics.update(checkpoint=args.checkpoint, env=env, heldout_frames=len(data["frames"]), heldout_seed=args.seed,
                    train_steps=meta.get("steps"), train_seconds=meta.get("seconds"), train_frames=meta.get("dataset_frames"))

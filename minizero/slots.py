@@ -14,7 +14,7 @@ To keep slot order through an episode the paper starts Slot Attention at step t+
 
 Pretraining, evaluation and attention figures: pretrain_slots.py. Run:
     python minizero/slots.py pretrain --env ObjectReaching --model slate --minutes 45
-    python minizero/slots.py evaluate --checkpoint data/slots/ObjectReaching-causalworld_slate.pt
+    python minizero/slots.py evaluate --checkpoint data/slots/ObjectReaching_slate.pt
 """
 from __future__ import annotations
 

@@ -88,28 +88,23 @@ class Config:
     """n of the n-step TD target, l in eq. 3 (EZ-V2: 5)."""
     discount: float = 0.99
     """Per env step (EZ-V2 DMC)."""
-    optimizer: str = "adam"
-    """adam | adamw | sgd (EZ-V2/OZ-fork: SGD momentum 0.9, wd 1e-4, 1% warm-up). adam adds the weight decay to
-    the gradient, and Adam's step is nearly the same size whatever the gradient's scale: where the data's gradient is
-    weaker than wd * w, each weight shrinks by ~lr per update. adamw decays weights apart from the step. Adam's decay
-    erased the ObjectReaching heads; on Shapes2D adamw learned less (data/results/README.md)."""
-    lr: float = 3e-4
-    """Learning rate (OZ-fork SGD: 0.2; Block Lifting 0.02; Adam: 3e-4)."""
+    optimizer: str = "adamw"
+    """adamw | adam | sgd (EZ-V2/OZ-fork: SGD momentum 0.9, wd 1e-4, 1% warm-up). adam adds the weight decay to the
+    gradient, so that where the data's gradient is weaker than wd * w each weight shrinks by ~lr per update; adamw
+    decays the weights apart from the step."""
+    lr: float = 1e-3
+    """Learning rate (OZ-fork SGD: 0.2; Block Lifting 0.02)."""
     weight_decay: float = 1e-4
     """EZ-V2: 1e-4."""
     max_grad_norm: float = 0.5
     """ObjectZero: 0.5 (paper §6); EZ-V2 uses 5."""
-    replay_ratio: float = 0.25
+    replay_ratio: float = 0.125
     """Updates per env step (EZ-V2: ~1)."""
-    start_training: int = 1_000
-    """Transitions collected before the first update (EZ-V2: 2000). On Object Reaching state slots 5000 gave
-    0.71 +- 0.14 at 30k over 9 seeds (1000: 0.60 +- 0.24; worst run 0.47 vs 0.13): a run's success follows the
-    rewarded steps its near-random early play collects; at 50k 5000 gave 0.89 +- 0.09 over 9 seeds, 1000 0.70 +-
-    0.34 over 5 (runs that learn by 30k reach 0.97-1.00; the two that fail at 30k stay near random). On SLATE
-    slots it changed nothing (0.13), so 1000 stays."""
+    start_training: int = 5_000
+    """Transitions of the random warm-up collected before the first update (EZ-V2: 2000)."""
     target_update_interval: int = 200
     """Updates between refreshes of the lagged target network (EZ-V2: 200)."""
-    start_mix_step: int = 4_000
+    start_mix_step: int = 20_000
     """T1 of eq. 3: updates before search values replace TD targets (EZ-V2 DMC: 4e4)."""
     fresh_threshold: int = 5_000
     """T2 of eq. 3: the newest T2 transitions always use TD (EZ-V2 DMC: 2e4)."""
@@ -120,26 +115,21 @@ class Config:
     """Prioritised replay exponent."""
     priority_beta: float = 0.4
     """Importance-weight exponent (weights clipped to [0.1, 1])."""
-    value_max: float = 299.0
+    value_max: float = 5.0
     """Value support: 51 bins over h(-value_max)..h(value_max) (EZ-V2 DMC: 299)."""
-    zero_init_heads: bool = True
-    """Zero the last layer of the reward, policy and value heads (EZ-V2). A zero head passes no gradient to its
-    GNN until its own weights grow: on ObjectReaching oracle slots a zero-init value head took ~300 Adam steps
-    to leave a constant even on a clean supervised target, ~100 without it (data/results/README.md)."""
+    zero_init_heads: bool = False
+    """Zero the last layer of the reward and value heads as EZ-V2 does (the continuous policy head's always is:
+    gnn.NetConfig.zero_init_policy). A zero head passes no gradient to its GNN until its own weights grow."""
     reward_from: str = ""
     """ObjectZero reward GNN input: next (the paper: predicted next slots) | transition (current slots + action,
     MuZero's g(s, a)); '' = transition for Shapes2D, whose bump and goal rewards the next state does not show,
     next otherwise."""
-    frame_stack: int = 1
-    """Observations per state, oldest first (selfplay.Observer): slots [K, n*D] | images with 3n channels. 1 = the
-    paper's single frame (OZ-fork oc_cw.yaml n_stack 1; its EZ-V2 CausalWorld baseline, cw.yaml, stacks 3 frames).
-    Object Reaching's finger needs several env steps to settle on a joint target, so where it goes next depends on
-    its velocity, which one frame does not show."""
-    stack_dynamics: str = "all"
-    """ObjectZero with --frame-stack n > 1: all (the dynamics predicts every frame of each slot, the older ones
-    copies of the state's; consistency over all) | newest (the older frames are shifted along from the state and
-    only the newest is predicted and compared: gnn.NetConfig.stacked_frames)."""
-    wide_scale: float = 3.0
+    frame_stack: int = 2
+    """Observations per state, oldest first (selfplay.Observer): slots [K, n*D] | images with 3n channels (OZ-fork
+    oc_cw.yaml: 1; its EZ-V2 CausalWorld baseline, cw.yaml: 3). The finger takes several env steps to settle on a
+    joint target, so where it goes next depends on its velocity, which one frame does not show. ObjectZero's
+    dynamics shifts the older frames along and predicts only the newest (gnn.NetConfig.stacked_frames)."""
+    wide_scale: float = 1.0
     """Continuous: sigma multiplier of the wide root candidates (EZ-V2 std_magnification: 3)."""
     w_reward: float = 1.0
     """lambda_1 of eq. 1."""
@@ -153,8 +143,8 @@ class Config:
     """lambda_2 of eq. 1."""
     w_value: float = 0.25
     """lambda_3 of eq. 1."""
-    w_consistency: float = 2.0
-    """lambda_4 of eq. 1."""
+    w_consistency: float = 50.0
+    """lambda_4 of eq. 1 (the paper: 2)."""
     w_entropy: float = 5e-3
     """Entropy bonus of the continuous policy (EZ-V2)."""
     eval_interval: int = 2_500
@@ -163,8 +153,8 @@ class Config:
     """Episodes per evaluation (paper Fig. 2: 30)."""
     eval_noise: bool = False
     """Evaluate with self-play's Gumbel noise (a sample of the improved policy, as OCRL samples PPO's actions)
-    instead of noise-free (the paper). On Shapes2D a noise-free policy that picks one bump repeats it to the
-    time limit, since a bump leaves the state as it was (data/results/README.md)."""
+    instead of noise-free (the paper). A noise-free policy that picks a Shapes2D bump, which leaves the state as it
+    was, picks it again until the time limit."""
     checkpoint_interval: int = 2_500
     """Env steps between checkpoints."""
     max_episode_steps: int = 0
@@ -185,21 +175,19 @@ class Config:
 
 PRESETS = {
     "cpu": {},
-    # The CPU recipe that beats random on random-layout Shapes2D after ~23 min (24k env steps; data/results/
-    # README.md). Its key setting is the low replay ratio: the reward model must see many distinct
-    # transitions (~10-20k) before it knows the bump and goal rules on new layouts, and on a CPU an update costs
-    # ~45 env steps.
-    "shapes2d": dict(env="Shapes2D", value_max=5.0, zero_init_heads=False, lr=1e-3, start_mix_step=20_000,
-                     w_consistency=50.0, num_candidates=16, eval_noise=True, replay_ratio=0.125, env_steps=32_000,
-                     eval_interval=4_000, checkpoint_interval=4_000),
+    # Shapes2D (discrete pushes on random layouts, one frame shows everything): Adam, a 1k warm-up, all 16
+    # actions at the root, and evaluation with self-play's noise (a noise-free policy can repeat a bump forever).
+    "shapes2d": dict(env="Shapes2D", frame_stack=1, optimizer="adam", start_training=1_000, num_candidates=16,
+                     eval_noise=True, env_steps=32_000, eval_interval=4_000, checkpoint_interval=4_000),
     "paper": dict(num_simulations=32, num_candidates=16, hidden=512, batch_size=256, optimizer="sgd", lr=0.2,
                   replay_ratio=1.0, start_training=2_000, start_mix_step=40_000, fresh_threshold=20_000,
-                  reanalyze_fraction=1.0, env_steps=100_000, eval_interval=5_000, checkpoint_interval=5_000),
+                  reanalyze_fraction=1.0, env_steps=100_000, eval_interval=5_000, checkpoint_interval=5_000,
+                  value_max=299.0, zero_init_heads=True, wide_scale=3.0, w_consistency=2.0, frame_stack=1),
 }
 AGENTS = ("objectzero", "ez-v2")
 # The best shipped slot extractor per env (data/slots/README.md). The paper uses DINOSAUR for Block Lifting;
 # ours has not separated objects yet, so Block Lifting falls back to SLATE.
-SHIPPED_SLOTS = {"ObjectReaching": "data/slots/ObjectReaching-causalworld_slate.pt",
+SHIPPED_SLOTS = {"ObjectReaching": "data/slots/ObjectReaching_slate.pt",
                  "Shapes2D": "data/slots/Shapes2D_slate_cnn.pt", "BlockLifting": "data/slots/BlockLifting_slate.pt"}
 
 
@@ -282,10 +270,6 @@ def validate(cfg: Config) -> Config:
         raise ValueError("--resume continues the run in --run-dir and --overwrite deletes it: pass one of them")
     if cfg.num_candidates < 2 and cfg.num_simulations > 1:
         raise ValueError("--num-candidates must be >= 2 for a search with several simulations")
-    if cfg.stack_dynamics not in ("all", "newest"):
-        raise ValueError(f"--stack-dynamics {cfg.stack_dynamics!r} is not known; choose all or newest")
-    if cfg.stack_dynamics == "newest" and cfg.agent != "objectzero":
-        raise ValueError("--stack-dynamics newest needs --agent objectzero (the EZ-V2 latent is not split by frame)")
     if not cfg.reward_from:
         cfg.reward_from = "transition" if cfg.env == "Shapes2D" and cfg.agent == "objectzero" else "next"
     if cfg.reward_from not in ("next", "transition"):
@@ -326,7 +310,7 @@ def net_config(cfg: Config, env, observer: Observer) -> gnn.NetConfig:
     kw = dict(num_actions=int(space.n)) if hasattr(space, "n") else dict(action_dim=int(space.shape[0]))
     if cfg.agent == "objectzero":
         kw.update(num_slots=observer.num_slots, slot_dim=observer.slot_dim, hidden=cfg.hidden,
-                  stacked_frames=cfg.frame_stack if cfg.stack_dynamics == "newest" else 1)
+                  stacked_frames=cfg.frame_stack)
     else:
         kw.update(image_size=env.observation_space.shape[0], in_channels=3 * cfg.frame_stack)
     value_support = gnn.Support(-cfg.value_max, cfg.value_max, 51)

@@ -59,7 +59,10 @@ def test_load_results_finds_both_layouts_in_legend_order(results):
 
 def test_mean_curve_is_the_mean_of_the_seeds_on_the_grid(results):
     root, runs = results
-    fig = plot.figure2(plot.load_results(str(root)), num=50)
+    named = plot.figure2(plot.load_results(str(root)), num=50)  # the legend names the folders by METHOD_LABELS
+    assert {ln.get_label().rsplit(" (", 1)[0] for ln in named.axes[0].get_lines()} == \
+        {plot.METHOD_LABELS["objectzero"], plot.METHOD_LABELS["ocrl"]}
+    fig = plot.figure2(plot.load_results(str(root)), num=50, labels={})  # labels={}: the folder names themselves
     axes = np.array(fig.axes).reshape(2, 2)  # rows: success, return; columns: tasks
     assert [ax.get_title() for ax in axes[0]] == ["ObjectReaching", "Shapes2D"]
     for row, (key, col) in enumerate([("success_rate", 1), ("mean_return", 2)]):

@@ -369,7 +369,7 @@ def test_linear_probe_reads_a_linear_signal_on_held_out_rows_and_not_noise():
     assert np.abs(linear_probe(x, noise, train)[~train] - noise[~train]).mean() > 0.95 * guess
 
 
-def test_evaluate_on_object_reaching_frames_reports_objects_and_the_fingertip_probe(tmp_path):
+def test_evaluate_on_object_reaching_frames_reports_objects_and_the_position_probes(tmp_path):
     from minizero.envs import collect_frames
     frames = tmp_path / "or.npz"
     np.savez(frames, **collect_frames("ObjectReaching", 80, seed=2, size=32, progress=False))
@@ -379,6 +379,7 @@ def test_evaluate_on_object_reaching_frames_reports_objects_and_the_fingertip_pr
     metrics = evaluate(EvaluateArgs(checkpoint=out, frames_path=str(frames), episodes=1, device="cpu"))
     assert "finger" in metrics["best_iou_by_name"] and 0 <= metrics["background_share"]["finger"] <= 1
     assert np.isfinite(metrics["fingertip_px"]) and metrics["fingertip_px_mean_guess"] > 1.0
+    assert np.isfinite(metrics["target_px"]) and metrics["target_px_mean_guess"] > 1.0
 
 
 def test_distinct_slots_counts_duplicates_once():

@@ -64,7 +64,7 @@ def test_resume_continues_counters(tmp_path):
     proc = subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir", str(tmp_path)]
                           + args + ["--env-steps", "60", "--resume", "--lr", "0.1"], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
-    assert proc.returncode != 0 and "--lr 0.0003 (given: 0.1)" in proc.stderr, proc.stderr[-1500:]  # not silently
+    assert proc.returncode != 0 and "--lr 0.001 (given: 0.1)" in proc.stderr, proc.stderr[-1500:]  # not silently
     run_train(args + ["--env-steps", "60", "--resume"], tmp_path)
     ck = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))
     c = ck["counters"]
@@ -179,7 +179,7 @@ def test_oracle_slots_need_objectzero(tmp_path):
     cfg = train.parse_config(["--env", "Shapes2D", "--slots", "oracle", "--run-dir", str(tmp_path)])
     assert cfg.reward_from == "transition"
     obs = selfplay.Observer(cfg, torch.device("cpu"))
-    assert (obs.num_slots, obs.slot_dim) == (selfplay.ORACLE_OBJECTS["Shapes2D"], 11)
+    assert (obs.num_slots, obs.slot_dim) == (selfplay.ORACLE_OBJECTS["Shapes2D"], 11 * cfg.frame_stack)
 
 
 def test_configure_cpu_flushes_denormals():
@@ -200,22 +200,17 @@ def test_state_slots_are_the_env_s_object_states(tmp_path):
     x = play.observer(play.obs, play.aux)
     assert play.observer.info_key == "object_state" and x.shape == (cfg.num_envs, 5, 28)
     torch.testing.assert_close(x[..., 14:], torch.as_tensor(play.aux))
-    run_train(["--slots", "state", "--env-steps", "40"] + TINY, tmp_path / "run")
+    run_train(["--slots", "state", "--frame-stack", "1", "--env-steps", "40"] + TINY, tmp_path / "run")
     assert train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))["net_config"]["slot_dim"] == 14
 
 
-def test_stack_dynamics_newest_predicts_only_the_newest_frame(tmp_path):
-    """--stack-dynamics newest with --frame-stack 2 builds a net whose dynamics shifts the older frame along; the
-    default (all) predicts the whole stacked slot, as the documented 2-frame runs did."""
-    with pytest.raises(ValueError, match="--stack-dynamics"):
-        train.parse_config(["--stack-dynamics", "oldest", "--run-dir", str(tmp_path)])
-    with pytest.raises(ValueError, match="--stack-dynamics newest needs --agent objectzero"):
-        train.parse_config(["--agent", "ez-v2", "--stack-dynamics", "newest", "--run-dir", str(tmp_path)])
-    run_train(["--slots", "state", "--frame-stack", "2", "--stack-dynamics", "newest", "--env-steps", "40"]
-              + TINY, tmp_path / "run")
+def test_stacked_frames_dynamics_predicts_only_the_newest_frame(tmp_path):
+    """With --frame-stack 2 (the default) the net's dynamics shifts the older frame along and predicts the newest;
+    --frame-stack 1 (the paper) predicts the whole slot."""
+    run_train(["--slots", "state", "--frame-stack", "2", "--env-steps", "40"] + TINY, tmp_path / "run")
     nc = train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))["net_config"]
     assert nc["slot_dim"] == 28 and nc["stacked_frames"] == 2
-    cfg = train.parse_config(["--slots", "state", "--frame-stack", "2", "--run-dir", str(tmp_path / "b")])
+    cfg = train.parse_config(["--slots", "state", "--frame-stack", "1", "--run-dir", str(tmp_path / "b")])
     play = selfplay.SelfPlay(cfg, torch.device("cpu"), seed_offset=0)
     assert train.net_config(cfg, play.envs[0], play.observer).stacked_frames == 1
 
@@ -274,9 +269,9 @@ def test_replay_keeps_every_frame_of_an_episode(agent, slots, stack):
 def test_reanalysis_remakes_policy_targets_and_keeps_td_values_before_t1():
     import dataclasses
 
-    cfg = train.validate(train.Config(env="Shapes2D", slots="oracle", num_envs=1, num_simulations=4, num_candidates=4,
-                                      hidden=16, max_episode_steps=10, reanalyze_fraction=0.5, start_mix_step=10**9,
-                                      device="cpu"))
+    cfg = train.validate(train.Config(env="Shapes2D", slots="oracle", frame_stack=1, num_envs=1, num_simulations=4,
+                                      num_candidates=4, hidden=16, max_episode_steps=10, reanalyze_fraction=0.5,
+                                      start_mix_step=10**9, device="cpu"))
     play = selfplay.SelfPlay(cfg, torch.device("cpu"), seed_offset=0)
     torch.manual_seed(0)
     net = train.gnn.make_net(train.net_config(cfg, play.envs[0], play.observer))
@@ -317,13 +312,16 @@ def test_shapes2d_preset_sets_its_recipe_and_flags_still_override(tmp_path):
     assert cfg.reward_from == "transition"  # the Shapes2D default follows the preset's env
     cfg = train.parse_config(["--preset", "shapes2d", "--replay-ratio", "0.5", "--run-dir", str(tmp_path)])
     assert cfg.replay_ratio == 0.5 and cfg.lr == 1e-3
+    assert (cfg.frame_stack, cfg.optimizer, cfg.start_training) == (1, "adam", 1000)  # its own recipe's
+    cfg = train.parse_config(["--preset", "paper", "--run-dir", str(tmp_path)])  # the paper's values, not the CPU's
+    assert (cfg.frame_stack, cfg.value_max, cfg.w_consistency, cfg.optimizer, cfg.hidden) == (1, 299.0, 2.0, "sgd", 512)
 
 
 def reaching_replay(**overrides):
     """A tiny ObjectReaching (state slots, continuous actions) run's config, net and a replay of self-play rows."""
-    cfg = train.validate(train.Config(**{**dict(slots="state", num_envs=1, num_simulations=4, num_candidates=4,
-                                                hidden=16, max_episode_steps=8, reanalyze_fraction=0.5,
-                                                device="cpu"), **overrides}))
+    cfg = train.validate(train.Config(**{**dict(slots="state", frame_stack=1, num_envs=1, num_simulations=4,
+                                                num_candidates=4, hidden=16, max_episode_steps=8,
+                                                reanalyze_fraction=0.5, device="cpu"), **overrides}))
     play = selfplay.SelfPlay(cfg, torch.device("cpu"), seed_offset=0)
     torch.manual_seed(0)
     net = train.gnn.make_net(train.net_config(cfg, play.envs[0], play.observer))
@@ -428,7 +426,7 @@ BAD_INPUTS = [  # (flags, the flag the message must name, the value or reason it
     (["--run-dir", "{file}/run"], "--run-dir", "cannot be made"),
     (REACHING + [os.path.join(SLOTS_DIR, "BlockLifting_slate.pt")], "--slots-checkpoint", "BlockLifting frames"),
     (REACHING + [os.path.join(SLOTS_DIR, "Shapes2D_slate_cnn.pt")], "--slots-checkpoint", "Shapes2D frames"),
-    (REACHING + [os.path.join(SLOTS_DIR, "ObjectReaching_slate.pt")], "--slots-checkpoint", "earlier ObjectReaching"),
+    (REACHING + ["{earlier}"], "--slots-checkpoint", "earlier ObjectReaching"),
     (REACHING + ["{file}.missing"], "--slots-checkpoint", "not found"),
 ]
 
@@ -438,7 +436,12 @@ def test_bad_input_is_refused_by_name_before_any_work(flags, flag, reason, tmp_p
     """Each bad flag value ends the command with one error line that names the flag and its value (or what is
     wrong with it), and the disk is as it was: no run dir made, no file touched."""
     (tmp_path / "file").write_text("not a folder")
-    flags = [f.replace("{file}", str(tmp_path / "file")) for f in flags]
+    if "{earlier}" in flags:  # a checkpoint of Object Reaching's frames before the scene became CausalWorld's
+        from minizero.slots import SLATE, SlateConfig, save_checkpoint
+        save_checkpoint(str(tmp_path / "earlier.pt"), SLATE(SlateConfig(vocab_size=16, num_slots=4, slot_dim=16,
+                                                                         d_model=16)), {"env": "ObjectReaching"})
+    flags = [f.replace("{file}", str(tmp_path / "file")).replace("{earlier}", str(tmp_path / "earlier.pt"))
+             for f in flags]
     before = disk_state(tmp_path)
     message = refusal(["--env", "Shapes2D", "--agent", "ez-v2", "--run-dir", str(tmp_path / "run")] + TINY + flags,
                       capsys)
