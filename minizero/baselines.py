@@ -62,7 +62,8 @@ from minizero.common import (ABOVE_0, AT_LEAST_0, AT_LEAST_1, SHARE, SHARED_RANG
 from minizero.selfplay import (ORACLE_OBJECTS, check_slots_checkpoint, check_slots_image_size, evaluation_episodes,
                                make_envs, oracle_slots)
 # the same slots and CSV format as ObjectZero's runs
-from minizero.train import SHIPPED_SLOTS, write_csv
+from minizero.config import SHIPPED_SLOTS
+from minizero.train import write_csv
 
 try:
     from stable_baselines3 import PPO
@@ -93,7 +94,7 @@ class Config:
     """Start afresh in a run_dir that already holds a run, deleting its model.zip, state.json and progress.csv first.
     Without it (or --resume) such a run_dir is refused, so a run is never replaced by accident."""
     slots_checkpoint: str = ""
-    """Frozen slots extractor; default: the env's entry in train.py's SHIPPED_SLOTS (the same slots as ObjectZero)."""
+    """Frozen slots extractor; default: the env's entry in config.py's SHIPPED_SLOTS (the same slots as ObjectZero)."""
     slots: str = "learned"
     """learned (the frozen extractor above) | oracle (ground-truth object slots from the simulator's masks,
     selfplay.oracle_slots: the same diagnostic upper bound as train.py's --slots oracle)."""

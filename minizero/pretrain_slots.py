@@ -5,9 +5,9 @@ held-out FG-ARI / mBO, atomic checkpoints with the config); `evaluate` scores a 
 (FG-ARI, mBO, slot-order consistency with and without pre-initialisation) and draws its attention maps
 (paper Fig. 3/4).
 
-Run (either file works as the entry point):
-    python minizero/slots.py pretrain --env ObjectReaching --model slate --minutes 45
-    python minizero/slots.py evaluate --checkpoint data/slots/ObjectReaching_slate.pt
+Run:
+    python minizero/pretrain_slots.py pretrain --env ObjectReaching --model slate --minutes 45
+    python minizero/pretrain_slots.py evaluate --checkpoint data/slots/ObjectReaching_slate.pt
 """
 from __future__ import annotations
 

@@ -5,22 +5,19 @@ Observer turns env images into what the net reads: frozen slots (slots.py, §4.1
 diagnostics) or raw images (EZ-V2).
 SelfPlay steps several envs as one search batch and hands finished episodes to the replay; evaluate plays 30
 fixed-seed episodes without Gumbel noise (Fig. 2).
-train.py runs them; they read its Config.
+train.py runs them; they read its Config (config.py).
 """
 from __future__ import annotations
 
 import os
 import time
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from minizero import mcts, targets
+from minizero.config import Config
 from minizero.envs import make_env
-
-if TYPE_CHECKING:
-    from minizero.train import Config
 
 
 # ----------------------------------------------------------------------------------------------
@@ -57,7 +54,7 @@ def check_slots_checkpoint(cfg: Config):
     if not os.path.isfile(cfg.slots_checkpoint):
         raise FileNotFoundError(
             f"slots checkpoint {cfg.slots_checkpoint!r} not found; pretrain one with "
-            f"`python minizero/slots.py pretrain --env {cfg.env}` or pass --slots-checkpoint PATH")
+            f"`python minizero/pretrain_slots.py pretrain --env {cfg.env}` or pass --slots-checkpoint PATH")
 
 
 def check_slots_image_size(cfg: Config, model) -> None:

@@ -13,8 +13,8 @@ To keep slot order through an episode the paper starts Slot Attention at step t+
 (`SlotAttention.forward(inputs, slots=...)`; `SlotsExtractor.step` does this, `reset` starts fresh).
 
 Pretraining, evaluation and attention figures: pretrain_slots.py. Run:
-    python minizero/slots.py pretrain --env ObjectReaching --model slate --minutes 45
-    python minizero/slots.py evaluate --checkpoint data/slots/ObjectReaching_slate.pt
+    python minizero/pretrain_slots.py pretrain --env ObjectReaching --model slate --minutes 45
+    python minizero/pretrain_slots.py evaluate --checkpoint data/slots/ObjectReaching_slate.pt
 """
 from __future__ import annotations
 
@@ -408,10 +408,10 @@ def load_checkpoint(path: str, expect: str | None = None, device: str = "cpu",
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises several types for truncated / foreign files
         raise ValueError(f"could not read slot checkpoint {path!r} ({type(e).__name__}: {e}); "
-                         "re-run `python minizero/slots.py pretrain` to write a fresh one") from e
+                         "re-run `python minizero/pretrain_slots.py pretrain` to write a fresh one") from e
     if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path!r} is not a minizero slots checkpoint (expected format {CHECKPOINT_FORMAT!r}); "
-                         "pass a file written by `python minizero/slots.py pretrain`")
+                         "pass a file written by `python minizero/pretrain_slots.py pretrain`")
     if expect is not None and blob["model"] != expect:
         raise ValueError(f"{path!r} holds a {blob['model']!r} model but {expect!r} was expected")
     meta = blob.get("meta", {})
@@ -419,12 +419,12 @@ def load_checkpoint(path: str, expect: str | None = None, device: str = "cpu",
         from minizero.envs import SCENES
         if meta.get("env", env) != env:
             raise ValueError(f"{path!r} was pretrained on {meta['env']} frames, not {env}: pass a slots checkpoint of "
-                             f"{env} (--slots-checkpoint), or pretrain one: python minizero/slots.py pretrain --env {env}")
+                             f"{env} (--slots-checkpoint), or pretrain one: python minizero/pretrain_slots.py pretrain --env {env}")
         if meta.get("scene", "") != SCENES.get(env, ""):
             raise ValueError(f"{path!r} was pretrained on frames of an earlier {env} scene "
                              f"({meta.get('scene') or 'before ' + SCENES[env]}), so its slots do not describe this "
                              f"one: pass one of the current scene (--slots-checkpoint), or pretrain one with python "
-                             f"minizero/slots.py pretrain --env {env}")
+                             f"minizero/pretrain_slots.py pretrain --env {env}")
     cls, cfg_cls = MODELS[blob["model"]]
     model = cls(cfg_cls(**blob["config"]))
     model.load_state_dict(blob["state_dict"])
@@ -539,8 +539,3 @@ def slot_consistency(masks: torch.Tensor, true: torch.Tensor, min_pixels: int = 
             same += int((owner[1:] == owner[0]).sum())
             total += len(owner) - 1
     return same, total
-
-
-if __name__ == "__main__":  # the CLI lives in pretrain_slots.py; this keeps `python minizero/slots.py pretrain ...`
-    from minizero.pretrain_slots import main
-    main()

@@ -26,7 +26,7 @@ def slots_ckpt(tmp_path_factory):
             return path
         if env not in made:
             d = tmp_path_factory.mktemp(f"slots_{env}")
-            subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "slots.py"), "pretrain", "--env", env,
+            subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "pretrain_slots.py"), "pretrain", "--env", env,
                             "--frames", "64", "--steps", "4", "--eval-every", "4", "--threads", "1",
                             "--out", str(d / "slate.pt"), "--frames-path", str(d / "frames.npz")],
                            cwd=ROOT, check=True, capture_output=True, timeout=300)

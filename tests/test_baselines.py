@@ -112,7 +112,7 @@ def test_grid_table_ranks_points_by_their_last_evaluations(tmp_path):
 
 def test_bad_input_is_refused(tmp_path):
     proc = run_baseline(["--env", "Shapes2D", "--slots-checkpoint", str(tmp_path / "none.pt"), "--run-dir", str(tmp_path)])
-    assert proc.returncode == 1 and "slots.py pretrain" in proc.stderr and "Traceback" not in proc.stderr
+    assert proc.returncode == 1 and "pretrain_slots.py pretrain" in proc.stderr and "Traceback" not in proc.stderr
     with pytest.raises(ValueError, match="--nhead"):
         baselines.validate(baselines.Config(d_model=30, nhead=8))
     with pytest.raises(ValueError, match="--batch-size"):

@@ -266,7 +266,7 @@ def test_a_checkpoint_of_another_env_or_scene_is_refused_for_an_agent(tmp_path):
                        ("earlier", {"env": "ObjectReaching"}), ("other", {"env": "Shapes2D", "scene": ""})):
         save_checkpoint(str(tmp_path / f"{name}.pt"), model, meta)
     assert SlotsExtractor.from_checkpoint(str(tmp_path / "now.pt"), "cpu", env="ObjectReaching").num_slots == 4
-    with pytest.raises(ValueError, match="earlier ObjectReaching scene.*slots.py pretrain --env ObjectReaching"):
+    with pytest.raises(ValueError, match="earlier ObjectReaching scene.*pretrain_slots.py pretrain --env ObjectReaching"):
         SlotsExtractor.from_checkpoint(str(tmp_path / "earlier.pt"), "cpu", env="ObjectReaching")
     with pytest.raises(ValueError, match="pretrained on Shapes2D frames, not ObjectReaching"):
         load_checkpoint(str(tmp_path / "other.pt"), env="ObjectReaching")

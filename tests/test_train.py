@@ -128,7 +128,7 @@ def test_adamw_keeps_the_weights_that_adam_s_coupled_decay_erases():
 def test_missing_slots_checkpoint_names_the_fix(tmp_path):
     cfg = train.parse_config(["--env", "Shapes2D", "--slots-checkpoint", str(tmp_path / "none.pt"),
                               "--run-dir", str(tmp_path / "run")])
-    with pytest.raises(train.StartError, match="slots.py pretrain"):
+    with pytest.raises(train.StartError, match="pretrain_slots.py pretrain"):
         train.train(cfg)
     assert not (tmp_path / "run").exists()  # refused before the run dir was made
 
