@@ -6,8 +6,12 @@ a fresh subprocess builds the net and times one batched call (B = 256, no grad, 
 its time is the median over repeated calls, its peak memory the rise of ru_maxrss over the call (tracemalloc cannot see torch's allocator).
 The growth exponent is the least-squares slope of log(cost) against log(K).
 
+`--as-written` instead times one GNN layer's fast forward against eq. 4 as written (GNN.forward_as_written), forward
+and backward, at each K: the speed-up that GNN.forward's docstring cites.
+
 Run: python benchmarks/bench_gnn.py                       (CPU sizes D=64, H=128; full and knn edges)
      python benchmarks/bench_gnn.py --slot-dim 192 --hidden 512 --ks 4 10 16   (the paper's sizes)
+     python benchmarks/bench_gnn.py --as-written --ks 10 --batch 32 320
 """
 
 import json
@@ -22,7 +26,7 @@ import numpy as np
 import torch
 import tyro
 
-from minizero.gnn import NetConfig, ObjectZeroNet
+from minizero.gnn import GNN, NetConfig, ObjectZeroNet
 
 
 @dataclass
@@ -35,8 +39,8 @@ class Args:
     """edge sets to compare"""
     knn_k: int = 4
     """neighbours per slot for edges='knn'"""
-    batch: int = 256
-    """batch size B (EZ-V2 batch 256)"""
+    batch: list[int] = field(default_factory=lambda: [256])
+    """batch sizes B (EZ-V2 batch 256); the K scan uses the first"""
     slot_dim: int = 64
     """slot size D (CPU preset; paper 192)"""
     hidden: int = 128
@@ -47,6 +51,8 @@ class Args:
     """torch threads; 1 by default because on a shared 2-core machine 2 threads stall on each other"""
     min_time: float = 2.0
     """repeat the call until this many seconds have passed (at least 2 calls after a warm-up)"""
+    as_written: bool = False
+    """time GNN.forward against GNN.forward_as_written (forward + backward) instead of the K scan"""
     one: bool = False
     """internal: run a single measurement in this process and print it as JSON"""
     k: int = 4
@@ -62,8 +68,8 @@ def measure(args: Args) -> dict:
     cfg = NetConfig(num_slots=args.k, slot_dim=args.slot_dim, hidden=args.hidden, action_dim=args.action_dim,
                     edges=args.edge, knn_k=args.knn_k)
     net = ObjectZeroNet(cfg).eval()
-    slots = torch.randn(args.batch, args.k, args.slot_dim)  # [B, K, D]
-    action = torch.rand(args.batch, args.action_dim) * 2 - 1
+    slots = torch.randn(args.batch[0], args.k, args.slot_dim)  # [B, K, D]
+    action = torch.rand(args.batch[0], args.action_dim) * 2 - 1
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
     times = []
     with torch.no_grad():
@@ -83,18 +89,43 @@ def slope(ks, ys) -> float:
     return float(np.polyfit(np.log(ks), np.log(ys), 1)[0])
 
 
+def as_written(args: Args):
+    """Best-of-5 ms of one GNN layer (the dynamics' shape: out = D, with the action), forward + backward."""
+    torch.manual_seed(0)
+    torch.set_num_threads(args.threads)
+    print(f"GNN layer forward + backward, D={args.slot_dim}, H={args.hidden}, full edges, {args.threads} thread(s)")
+    for k in args.ks:
+        gnn = GNN(args.slot_dim, args.hidden, args.slot_dim, args.action_dim)
+        for b in args.batch:
+            slots, action = torch.randn(b, k, args.slot_dim), torch.rand(b, args.action_dim) * 2 - 1
+            best = {}
+            for name, f in (("as written", gnn.forward_as_written), ("fast", gnn.forward)):
+                reps, times = max(2, 1280 // b), []
+                for _ in range(5):
+                    t0 = time.perf_counter()
+                    for _ in range(reps):
+                        f(slots, action).sum().backward()
+                    times.append((time.perf_counter() - t0) / reps)
+                best[name] = 1e3 * min(times)
+            print(f"K={k} B={b}: as written {best['as written']:.1f} ms, fast {best['fast']:.1f} ms, "
+                  f"{best['as written'] / best['fast']:.2f}x")
+
+
 def main(args: Args):
+    if args.as_written:
+        as_written(args)
+        return
     if args.one:
         print(json.dumps(measure(args)))
         return
-    print(f"recurrent_inference, B={args.batch}, D={args.slot_dim}, H={args.hidden}, knn k={args.knn_k}, "
+    print(f"recurrent_inference, B={args.batch[0]}, D={args.slot_dim}, H={args.hidden}, knn k={args.knn_k}, "
           f"{args.threads} torch thread(s); load average before: {os.getloadavg()[0]:.2f}")
     print(f"{'edges':>5} {'K':>4} {'ms/call':>9} {'min ms':>8} {'reps':>5} {'peak MiB':>9} {'RSS MiB':>8}")
     for edge in args.edges:
         rows = []
         for k in args.ks:
             cmd = [sys.executable, __file__, "--one", "--k", str(k), "--edge", edge, "--knn-k", str(args.knn_k),
-                   "--batch", str(args.batch), "--slot-dim", str(args.slot_dim), "--hidden", str(args.hidden),
+                   "--batch", str(args.batch[0]), "--slot-dim", str(args.slot_dim), "--hidden", str(args.hidden),
                    "--action-dim", str(args.action_dim), "--threads", str(args.threads), "--min-time", str(args.min_time)]
             row = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.splitlines()[-1])
             rows.append(row)

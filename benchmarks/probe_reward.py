@@ -99,7 +99,7 @@ def fit_reward_head(data: dict, key: str, share: float = 1.0, steps: int = 6000,
     test = layout % 5 == 4
     train = torch.nonzero(~test & (layout % 100 < 100 * share))[:, 0]
     torch.manual_seed(seed)
-    head = GNNHead(X.shape[-1], 128, 1, zero_init=False, action_dim=A.shape[-1], width=128)
+    head = GNNHead(X.shape[-1], 128, 1, zero_init=False, action_dim=A.shape[-1])  # as wide as the agent's reward head
     opt = torch.optim.Adam(head.parameters(), 1e-3)
     for _ in range(steps):
         i = train[torch.randint(0, len(train), (256,))]

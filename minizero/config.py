@@ -94,7 +94,7 @@ class Config:
     """Value support: 51 bins over h(-value_max)..h(value_max) (EZ-V2 DMC: 299)."""
     zero_init_heads: bool = False
     """Zero the last layer of the reward and value heads as EZ-V2 does (the continuous policy head's always is:
-    gnn.NetConfig.zero_init_policy). A zero head passes no gradient to its GNN until its own weights grow."""
+    zeronet.NetConfig.zero_init_policy). A zero head passes no gradient to its GNN until its own weights grow."""
     reward_from: str = ""
     """ObjectZero reward GNN input: next (the paper: predicted next slots) | transition (current slots + action,
     MuZero's g(s, a)); '' = transition for Shapes2D, whose bump and goal rewards the next state does not show,
@@ -103,7 +103,7 @@ class Config:
     """Observations per state, oldest first (selfplay.Observer): slots [K, n*D] | images with 3n channels (OZ-fork
     oc_cw.yaml: 1; its EZ-V2 CausalWorld baseline, cw.yaml: 3). The finger takes several env steps to settle on a
     joint target, so where it goes next depends on its velocity, which one frame does not show. ObjectZero's
-    dynamics shifts the older frames along and predicts only the newest (gnn.NetConfig.stacked_frames)."""
+    dynamics shifts the older frames along and predicts only the newest (zeronet.NetConfig.stacked_frames)."""
     wide_scale: float = 1.0
     """Continuous: sigma multiplier of the wide root candidates (EZ-V2 std_magnification: 3)."""
     w_reward: float = 1.0

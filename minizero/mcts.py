@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import torch
 
-from minizero.gnn import squashed_normal_sample
+from minizero.supports import squashed_normal_sample
 
 LOW_LOGIT = -1e9  # stands in for -inf in logits, so softmax and max never meet inf - inf (mctx low_logit)
 
@@ -46,7 +46,7 @@ def softmax(x):
 
 @dataclass
 class Root:
-    """The network's view of the B root states. A gnn.NetOutput from initial_inference fits as is."""
+    """The network's view of the B root states. A zeronet.NetOutput from initial_inference fits as is."""
 
     value: torch.Tensor
     """[B] v_hat of the root"""
@@ -256,7 +256,7 @@ def gumbel_search(root, recurrent_fn, num_simulations: int = 32, num_considered:
                   num_interior_samples: int = 2) -> SearchOutput:
     """Search B roots at once; one recurrent_fn call per simulation for the whole batch.
 
-    root: Root (or gnn.NetOutput) with value [B], policy (logits [B, A] or (mu, sigma) [B, action_dim])
+    root: Root (or zeronet.NetOutput) with value [B], policy (logits [B, A] or (mu, sigma) [B, action_dim])
         and state [B, ...].
     recurrent_fn(state [B, ...], action) -> (reward [B], value [B], policy, next_state [B, ...]); action is
         long [B] (discrete) or float [B, action_dim] (continuous); policy as in root.

@@ -28,9 +28,9 @@ import torch.nn.functional as F
 from minizero.common import atomic_torch_save, pick_device
 
 CHECKPOINT_FORMAT = "minizero.slots/1"
-# K = objects + background; the robot counts as an object (ObjectReaching: the moving finger, 4 cubes, the two fixed
-# fingers and the stage).
-DEFAULT_SLOTS = {"ObjectReaching": 8, "Shapes2D": 6, "BlockLifting": 4}
+# K = objects + background, the robot counting as objects; ObjectReaching: 10, as OCRL and the authors use for
+# CausalWorld (the moving finger, 4 cubes, the two fixed fingers, the stage and the background, with slots to spare).
+DEFAULT_SLOTS = {"ObjectReaching": 10, "Shapes2D": 6, "BlockLifting": 4}
 
 
 def to_image(obs) -> torch.Tensor:

@@ -37,12 +37,14 @@ from minizero.common import (StartError, atomic_torch_save, atomic_write_text, c
 from minizero.config import AGENTS, PRESETS, RANGES, SHIPPED_SLOTS, Config, parse_config, validate  # noqa: F401
 from minizero.selfplay import (Observer, SelfPlay, check_slots_checkpoint, check_slots_image_size, evaluate,
                                make_envs, run_search)
+from minizero.supports import Support, scalar_to_support, squashed_normal_entropy, squashed_normal_log_prob
+from minizero.zeronet import NetConfig
 
 
 # ----------------------------------------------------------------------------------------------
 # The networks (gnn.py) for an env and an observer (selfplay.py).
 # ----------------------------------------------------------------------------------------------
-def net_config(cfg: Config, env, observer: Observer) -> gnn.NetConfig:
+def net_config(cfg: Config, env, observer: Observer) -> NetConfig:
     space = env.action_space
     kw = dict(num_actions=int(space.n)) if hasattr(space, "n") else dict(action_dim=int(space.shape[0]))
     if cfg.agent == "objectzero":
@@ -50,8 +52,8 @@ def net_config(cfg: Config, env, observer: Observer) -> gnn.NetConfig:
                   stacked_frames=cfg.frame_stack)
     else:
         kw.update(image_size=env.observation_space.shape[0], in_channels=3 * cfg.frame_stack)
-    value_support = gnn.Support(-cfg.value_max, cfg.value_max, 51)
-    return gnn.NetConfig(arch="objectzero" if cfg.agent == "objectzero" else "monolithic",
+    value_support = Support(-cfg.value_max, cfg.value_max, 51)
+    return NetConfig(arch="objectzero" if cfg.agent == "objectzero" else "monolithic",
                          value_support=value_support, zero_init_heads=cfg.zero_init_heads, reward_from=cfg.reward_from,
                          **kw)
 
@@ -119,22 +121,22 @@ def unroll_loss(net, replay: targets.Replay, idx, weights, tg: dict, cfg: Config
             out = net.recurrent_inference(scale_grad(state, 0.5), D["action"][rows[:, k - 1]].to(device))
             state = out.state
             r = D["reward"][rows[:, k - 1]].to(device)
-            r_target = gnn.scalar_to_support(r, c.reward_support)
+            r_target = scalar_to_support(r, c.reward_support)
             terms["reward"] += -(r_target * F.log_softmax(out.reward_logits, -1)).sum(-1) * m_state[:, k]
             with torch.no_grad():  # encoder slots (frozen) or the online encoder, stop-gradient (SimSiam)
                 next_state = net.represent(D["obs"][rows[:, k]].to(device))
             terms["consistency"] += net.consistency_loss(state, next_state) * m_state[:, k]
-        v_target = gnn.scalar_to_support(z[:, k], c.value_support)
+        v_target = scalar_to_support(z[:, k], c.value_support)
         terms["value"] += -(v_target * F.log_softmax(out.value_logits, -1)).sum(-1) * m_state[:, k]
         if c.continuous:
             mu, sigma = out.policy
             if cfg.policy_loss == "best":  # EZ-V2 (action_dim > 1): the chosen action, kept inside tanh's range
                 a = tg["best"][:, k].to(device).clamp(-0.999, 0.999)
-                terms["policy"] += -gnn.squashed_normal_log_prob(mu, sigma, a) * m_pol[:, k]
+                terms["policy"] += -squashed_normal_log_prob(mu, sigma, a) * m_pol[:, k]
             else:
-                logp = gnn.squashed_normal_log_prob(mu[:, None], sigma[:, None], cands[:, k])  # [B, M]
+                logp = squashed_normal_log_prob(mu[:, None], sigma[:, None], cands[:, k])  # [B, M]
                 terms["policy"] += -(pi[:, k] * logp).sum(-1) * m_pol[:, k]
-            terms["entropy"] += -gnn.squashed_normal_entropy(mu, sigma) * m_pol[:, k]
+            terms["entropy"] += -squashed_normal_entropy(mu, sigma) * m_pol[:, k]
         else:
             terms["policy"] += -(pi[:, k] * F.log_softmax(out.policy, -1)).sum(-1) * m_pol[:, k]
         if k == 0:
@@ -205,7 +207,7 @@ def make_optimizer(net, cfg: Config):
     raise ValueError(f"--optimizer {cfg.optimizer!r} is not known; choose adam, adamw or sgd")
 
 
-def make_replay(cfg: Config, c: gnn.NetConfig, obs_shape) -> targets.Replay:
+def make_replay(cfg: Config, c: NetConfig, obs_shape) -> targets.Replay:
     """The buffer for this agent: images (uint8, EZ-V2) or slots (float), actions, and the search's policy over
     M entries (all discrete actions, or the sampled continuous candidates, stored with it)."""
     act_shape, act_dtype = ((c.action_dim,), torch.float32) if c.continuous else ((), torch.long)
@@ -250,11 +252,15 @@ def load_checkpoint(path: str, formats: tuple[str, ...] = (TRAIN_FORMAT,)) -> di
     return ck
 
 
+# Settings added since a checkpoint was written, with the value its run used where that is not today's default.
+BEFORE_ADDED = {"frame_stack": 1}
+
+
 def saved_config(saved: dict) -> Config:
     """The Config of a checkpoint's config dict; settings this version no longer has are dropped (they shaped
-    training, not the saved net), settings added since take their defaults."""
+    training, not the saved net), settings added since take the value the run had (BEFORE_ADDED) or their default."""
     known = {f.name for f in dataclasses.fields(Config)}
-    return Config(**{k: v for k, v in saved.items() if k in known})
+    return Config(**{**BEFORE_ADDED, **{k: v for k, v in saved.items() if k in known}})
 
 
 # What a resumed run may set anew; every other setting must be the checkpoint's.

@@ -1,4 +1,5 @@
-"""Tests for minizero/gnn.py: shapes, slot-order symmetries, supports, policy maths, errors, baseline."""
+"""Tests for minizero/gnn.py, zeronet.py, supports.py and ezv2.py: shapes, slot-order symmetries, supports,
+policy maths, errors, the EZ-V2 baseline."""
 
 import math
 
@@ -6,10 +7,12 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from minizero.gnn import (GNN, MonolithicNet, NetConfig, NetOutput, ObjectZeroNet, Support, gaussian_params,
-                          h_inverse, h_transform, make_net, negative_cosine, neighbours, scalar_to_support,
-                          squashed_normal_entropy, squashed_normal_log_prob, squashed_normal_sample,
-                          support_to_scalar)
+from minizero.ezv2 import MonolithicNet, negative_cosine
+from minizero.gnn import GNN, ObjectZeroNet, make_net, neighbours
+from minizero.supports import (Support, gaussian_params, h_inverse, h_transform, scalar_to_support,
+                               squashed_normal_entropy, squashed_normal_log_prob, squashed_normal_sample,
+                               support_to_scalar)
+from minizero.zeronet import NetConfig, NetOutput
 
 D, H = 16, 32  # small sizes keep the suite fast
 
@@ -59,13 +62,13 @@ def test_objectzero_shapes(B, K, continuous):
     check_output(step, cfg, B, (K, D), root=False)
 
 
-@pytest.mark.parametrize("reward_from,residual", [("next", False), ("transition", False), ("next", True)])
+@pytest.mark.parametrize("reward_from", ["next", "transition"])
 @pytest.mark.parametrize("edges", ["full", "knn"])
 @pytest.mark.parametrize("continuous", [False, True])
-def test_permutation_symmetries(edges, continuous, reward_from, residual):
+def test_permutation_symmetries(edges, continuous, reward_from):
     torch.manual_seed(1)
     K, B = 6, 4
-    cfg = oz_config(K, continuous, edges=edges, knn_k=2, reward_from=reward_from, residual_dynamics=residual)
+    cfg = oz_config(K, continuous, edges=edges, knn_k=2, reward_from=reward_from)
     net = ObjectZeroNet(cfg)
     slots, action = torch.randn(B, K, D), random_action(cfg, B)
     perm = torch.randperm(K)
@@ -92,28 +95,18 @@ def test_dynamics_uses_action(K, continuous):
     assert (net.dynamics(slots, a0) - net.dynamics(slots, a1)).abs().max() > 1e-3
 
 
-def test_residual_dynamics_adds_the_same_gnn_output_to_the_slots():
-    torch.manual_seed(4)
-    direct = ObjectZeroNet(oz_config(4))
-    residual = ObjectZeroNet(oz_config(4, residual_dynamics=True))
-    residual.load_state_dict(direct.state_dict())  # same weights: only the read-out of eq. 4 differs
-    slots, a = torch.randn(3, 4, D), torch.full((3,), 2, dtype=torch.long)
-    torch.testing.assert_close(residual.dynamics(slots, a), slots + direct.dynamics(slots, a))
-
-
-@pytest.mark.parametrize("residual", [False, True])
-def test_stacked_frames_shift_the_older_frames_and_predict_only_the_newest(residual):
+def test_stacked_frames_shift_the_older_frames_and_predict_only_the_newest():
     """stacked_frames=2 (slot = [older, newest], D/2 each): the next state's older half is the state's newest half,
     exactly; the GNN predicts only D/2 numbers per slot; consistency reads only the newest half."""
     torch.manual_seed(5)
     d = D // 2
-    net = ObjectZeroNet(oz_config(4, stacked_frames=2, residual_dynamics=residual))
+    net = ObjectZeroNet(oz_config(4, stacked_frames=2))
     assert net.dynamics_gnn.node_mlp[-1].out_features == d
     slots, a = torch.randn(3, 4, D), torch.full((3,), 1, dtype=torch.long)
     nxt = net.dynamics(slots, a)
     assert nxt.shape == slots.shape and torch.equal(nxt[..., :d], slots[..., d:])
     new = net.dynamics_gnn(slots, net.encode_action(a))
-    torch.testing.assert_close(nxt[..., d:], slots[..., d:] + new if residual else new)
+    torch.testing.assert_close(nxt[..., d:], new)
     perm = torch.tensor([3, 1, 0, 2])
     torch.testing.assert_close(net.dynamics(slots[:, perm], a), nxt[:, perm], atol=1e-5, rtol=0)  # equivariant
     target = torch.randn(3, 4, D)
@@ -163,6 +156,15 @@ def test_batched_gnn_matches_literal_equation(K):
     gnn = GNN(D, H, D, action_dim=4)
     slots, action = torch.randn(3, K, D), torch.randn(3, 4)
     torch.testing.assert_close(gnn(slots, action), naive_gnn(gnn, slots, action), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(gnn.forward_as_written(slots, action), naive_gnn(gnn, slots, action),
+                               atol=1e-5, rtol=1e-5)
+
+
+def test_fast_forward_matches_eq4_as_written_with_knn_edges_and_no_action():
+    torch.manual_seed(6)
+    gnn = GNN(D, H, 7, edges="knn", knn_k=2)
+    slots = torch.randn(4, 6, D)
+    torch.testing.assert_close(gnn(slots), gnn.forward_as_written(slots), atol=1e-5, rtol=1e-5)
 
 
 def test_single_slot_has_no_edges():
@@ -313,18 +315,14 @@ def test_config_round_trips_through_plain_dict():
     again.load_state_dict(net.state_dict())
 
 
-def test_head_width_sets_the_summed_layer_and_keeps_old_checkpoints_loadable():
-    torch.manual_seed(3)
-    wide = ObjectZeroNet(oz_config(4, continuous=True, head_width=48))
-    for head in (wide.reward_head, wide.value_head, wide.policy_head):
-        assert head.out.in_features == 48 and head.gnn.node_mlp[-1].out_features == 48
-    slots, a = torch.randn(2, 4, D), random_action(wide.config, 2)
-    perm = torch.tensor([2, 0, 3, 1])
-    x, y = wide.recurrent_inference(slots, a), wide.recurrent_inference(slots[:, perm], a)
-    torch.testing.assert_close(x.value_logits, y.value_logits, atol=1e-5, rtol=0)  # still invariant
-    old = oz_config(4).to_dict()
-    del old["head_width"]  # a checkpoint written before the field existed: heads as wide as a slot (OZ-fork)
-    assert make_net(old).value_head.out.in_features == D
+def test_a_saved_config_with_fields_since_removed_loads_only_where_they_build_todays_net():
+    today = oz_config(4, continuous=True)
+    same = {**today.to_dict(), "residual_dynamics": False, "head_width": None}  # as earlier versions saved them
+    assert NetConfig.from_dict(same) == today and make_net(same).value_head.out.in_features == D
+    with pytest.raises(ValueError, match="residual_dynamics=True.*no longer builds"):
+        make_net({**today.to_dict(), "residual_dynamics": True})
+    with pytest.raises(ValueError, match="head_width=48"):
+        make_net({**today.to_dict(), "head_width": 48})
 
 
 # ---------------------------------------------------------------- learning signal
@@ -399,7 +397,6 @@ def test_monolithic_consistency_loss():
 @pytest.mark.parametrize("arch", ["objectzero", "monolithic"])
 def test_untrained_continuous_value_starts_at_zero(arch):
     # zero_init_value (default): an untrained head must not hand the first TD targets a made-up value
-    from minizero.gnn import NetConfig, make_net
     net = make_net(NetConfig(arch=arch, action_dim=3)).eval()
     x = torch.rand(4, 6, 64) if arch == "objectzero" else torch.randint(0, 255, (4, 64, 64, 3), dtype=torch.uint8)
     assert torch.allclose(net.initial_inference(x).value, torch.zeros(4), atol=1e-5)
@@ -411,7 +408,6 @@ def test_untrained_continuous_value_starts_at_zero(arch):
 def test_untrained_continuous_policy_spreads_its_actions_even_without_zero_init_heads(arch):
     """zero_init_policy (default): with the other heads random (zero_init_heads off), slots of a large norm still
     give mu = 0, so the first episodes' actions spread over [-1, 1] instead of sitting at a joint limit."""
-    from minizero.gnn import NetConfig, make_net, squashed_normal_sample
     x = 3 * torch.randn(64, 10, 64) if arch == "objectzero" else torch.randint(0, 255, (64, 64, 64, 3), dtype=torch.uint8)
 
     def actions(**kw):
@@ -429,7 +425,6 @@ def test_untrained_continuous_policy_spreads_its_actions_even_without_zero_init_
 @pytest.mark.parametrize("arch", ["objectzero", "monolithic"])
 def test_initial_value_is_initial_inference_s_value(arch):
     """The TD bootstrap reads v(s) through initial_value, which skips the policy head: the same numbers."""
-    from minizero.gnn import NetConfig, make_net
     net = make_net(NetConfig(arch=arch, action_dim=3, zero_init_heads=False, zero_init_value=False)).eval()
     x = torch.rand(5, 6, 64) if arch == "objectzero" else torch.randint(0, 255, (5, 64, 64, 3), dtype=torch.uint8)
     with torch.no_grad():

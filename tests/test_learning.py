@@ -2,7 +2,6 @@
 a short ObjectZero run on ground-truth slots must beat the random policy by a margin that a learner that does
 not learn cannot reach. About 1-2 minutes on 2 CPU cores."""
 import numpy as np
-import pytest
 
 from minizero import selfplay, train
 from minizero.envs import Shapes2DEnv

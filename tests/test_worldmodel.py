@@ -1,8 +1,8 @@
 """worldmodel.py: C-SWM's Hits@1 / MRR on hand-built latents, held-out trajectories that replay, and the
 net-only export that loads back to the same network."""
+
 import dataclasses
 
-import numpy as np
 import pytest
 import torch
 
@@ -77,11 +77,16 @@ def test_unroll_metrics_and_export_round_trip(tmp_path):
 def test_a_dynamics_that_changes_nothing_scores_exactly_nothing_moves():
     cfg = train.validate(train.Config(env="Shapes2D", slots="oracle", max_episode_steps=12, hidden=16, device="cpu"))
     observer = Observer(cfg, torch.device("cpu"))
-    nc = dataclasses.replace(train.net_config(cfg, make_env("Shapes2D"), observer), residual_dynamics=True)
-    net = gnn.make_net(nc).eval()
-    last = net.dynamics_gnn.node_mlp[-1]
-    torch.nn.init.zeros_(last.weight), torch.nn.init.zeros_(last.bias)  # s^ = s + 0: every unroll stays put
+    net = gnn.make_net(train.net_config(cfg, make_env("Shapes2D"), observer)).eval()
+    net.dynamics = lambda state, action: state  # s^ = s: every unroll stays put
     Z, A, lengths = worldmodel.collect(cfg, observer, episodes=3)
     for r in worldmodel.unroll_metrics(net, Z, A, lengths, steps=(1, 4), stride=2):
         assert (r["hits1"], r["mrr"], r["mse"]) == (r["copy_hits1"], r["copy_mrr"], r["copy_mse"])
         assert r["copy_mse"] > 0  # the episodes did move, so the comparison is not between zeros
+
+
+def test_a_saved_config_from_before_frame_stack_reads_one_frame_as_its_run_did():
+    saved = dataclasses.asdict(train.Config(env="Shapes2D"))
+    del saved["frame_stack"]  # written before the setting existed: every run read one frame
+    assert train.saved_config(saved).frame_stack == 1
+    assert train.saved_config({**saved, "frame_stack": 3}).frame_stack == 3
