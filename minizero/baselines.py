@@ -8,8 +8,8 @@ features of the policy and value heads:
     L^CLIP = E_t[min(rho_t A_t, clip(rho_t, 1 - eps, 1 + eps) A_t)],  rho_t = pi(a_t | s_t) / pi_old(a_t | s_t)
 
 PPO itself is stable-baselines3's (as in OCRL); only the features extractor and the evaluation are ours.
-The slots are the same frozen SLATE / DINOSAUR extractor ObjectZero uses (slots.py), pre-initialised from
-the previous step within an episode (§4.1). Defaults are OCRL's (configs/sb3/ppo.yaml, pooling/transformer.yaml,
+The slots are the same frozen SLATE / DINOSAUR extractor ObjectZero uses (slots.py), with the same rule for
+where each step's Slot Attention starts (§4.1). Defaults are OCRL's (configs/sb3/ppo.yaml, pooling/transformer.yaml,
 sb3_acnet/mlp.yaml): 4 envs x 512 steps per rollout (2048 / num_envs), batch 32, lr 3e-4, ent 0, clip 0.2,
 d_model 128, 8 heads, 1 post-LN layer, shared MLP 64-64 ReLU, heads 64 tanh, no orthogonal init.
 
@@ -57,7 +57,7 @@ import torch
 import torch.nn as nn
 
 from minizero.common import (ABOVE_0, AT_LEAST_0, AT_LEAST_1, SHARE, SHARED_RANGES, Range, StartError,
-                             atomic_write_text, check_device, check_ranges, check_resume_config, check_run_dir,
+                             atomic_write, atomic_write_text, check_device, check_ranges, check_resume_config, check_run_dir,
                              configure_cpu, pick_device, prepare_run_dir, signal_of, signals_held, stop_like_ctrl_c)
 from minizero.selfplay import (ORACLE_OBJECTS, check_slots_checkpoint, check_slots_image_size, evaluation_episodes,
                                make_envs, oracle_slots)
@@ -216,7 +216,7 @@ class SlotsObservation(gym.Wrapper):
         return self.extractor.step(obs[None])[0].cpu().numpy().astype(np.float32)
 
     def start_episode(self):
-        self.extractor.reset()  # fresh slots at episode start, pre-initialised from step t-1 afterwards
+        self.extractor.reset()  # fresh slots at episode start
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
@@ -357,9 +357,7 @@ class EvalLog(BaseCallback):
         """model.zip and state.json, atomically, as PPO stands after its last update, which covered env_steps steps
         (a rollout being collected is dropped: PPO learns from it only once it is whole)."""
         counted, self.model.num_timesteps = self.model.num_timesteps, env_steps
-        tmp = f"{self.model_path}.tmp{os.getpid()}"  # common.TEMP_FILE's name: removed at a later start if orphaned
-        self.model.save(tmp)
-        os.replace(tmp, self.model_path)
+        atomic_write(self.model_path, self.model.save)
         self.model.num_timesteps = counted
         state = dict(format=STATE_FORMAT, config=dataclasses.asdict(self.cfg), env_steps=env_steps, rows=self.rows,
                      next_eval=self.next_eval, recent=self.recent, eval_time=self.eval_time,

@@ -14,6 +14,7 @@ import tempfile
 import threading
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 
@@ -34,21 +35,40 @@ def configure_cpu(threads: int = 0) -> None:
     torch.set_flush_denormal(True)
 
 
-def atomic_torch_save(obj, path: str) -> None:
-    """torch.save to a temp file in the same folder, then os.replace: a crash never leaves half a file."""
+def atomic_write(path: str, write) -> None:
+    """write(tmp) to a temp file in the same folder (TEMP_FILE's name), then os.replace: a crash never leaves half
+    a file; a write that raises removes its temp file, and those of killed writers go at a later start
+    (remove_orphan_temp_files)."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = f"{path}.tmp{os.getpid()}"
-    torch.save(obj, tmp)
+    try:
+        write(tmp)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
     os.replace(tmp, path)
+
+
+def atomic_torch_save(obj, path: str) -> None:
+    """torch.save, atomically (checkpoints)."""
+    atomic_write(path, lambda tmp: torch.save(obj, tmp))
 
 
 def atomic_write_text(text: str, path: str) -> None:
-    """Write a text file (CSV logs, notes) atomically, the same way."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    """A text file (CSV logs, notes, JSON), atomically."""
+    def write(tmp):
+        with open(tmp, "w") as f:
+            f.write(text)
+    atomic_write(path, write)
+
+
+def atomic_savez(path: str, arrays: dict) -> None:
+    """np.savez_compressed, atomically (frame sets)."""
+    def write(tmp):
+        with open(tmp, "wb") as f:  # a file object: savez would add ".npz" to a temp name
+            np.savez_compressed(f, **arrays)
+    atomic_write(path, write)
 
 
 # ----------------------------------------------------------------------------------------------

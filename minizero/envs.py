@@ -721,15 +721,6 @@ def mask_palette(masks: np.ndarray) -> np.ndarray:
     return palette[np.asarray(masks) % len(palette)]
 
 
-def _save_npz(path: str, arrays: dict):
-    """Write atomically: a temp file in the same folder, then rename."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".npz", dir=os.path.dirname(os.path.abspath(path)))
-    with os.fdopen(fd, "wb") as f:
-        np.savez_compressed(f, **arrays)
-    os.replace(tmp, path)
-
-
 def _cli(argv=None):
     parser = argparse.ArgumentParser(description="minizero environments: collect random-policy frames or show one")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -751,7 +742,8 @@ def _cli(argv=None):
                                   randomize_colors=args.randomize_colors)
         except ValueError as e:          # --randomize-colors for an env that has none
             parser.error(str(e))
-        _save_npz(args.out, data)
+        from minizero.common import atomic_savez
+        atomic_savez(args.out, data)
         print(f"wrote {args.out}: {args.frames} frames, {int(data['episode'][-1]) + 1} episodes")
     else:
         from PIL import Image

@@ -24,7 +24,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from minizero.common import atomic_write_text, configure_cpu, pick_device
+from minizero.common import atomic_savez, atomic_write_text, configure_cpu, pick_device
 from minizero.slots import (DEFAULT_SLOTS, DINOSAUR, SLATE, DinosaurConfig, SlateConfig, SlotsExtractor,
                             best_overlaps, fg_ari, grid_masks, load_checkpoint, save_checkpoint, slot_consistency,
                             to_image)
@@ -121,9 +121,7 @@ def load_frames(env: str, frames: int, seed: int, path: str = "", randomize_colo
     from minizero.envs import collect_frames
     print(f"collecting {frames} random-policy frames of {env} (seed {seed}) -> {path}")
     data = collect_frames(env, frames, seed=seed, randomize_colors=randomize_colors)
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    np.savez_compressed(path + ".tmp.npz", **data)
-    os.replace(path + ".tmp.npz", path)
+    atomic_savez(path, data)
     return data
 
 
@@ -353,15 +351,12 @@ class EvaluateArgs:
 def consistency(extractor: SlotsExtractor, frames: np.ndarray, masks: np.ndarray, episode: np.ndarray,
                 episodes: int, preinit: bool) -> float:
     """Fraction of steps in which each object keeps its first slot, with pre-initialisation or fresh slots."""
+    extractor = SlotsExtractor(extractor.model, str(extractor.device), preinit=preinit)
     same = total = 0
     for e in np.unique(episode)[:episodes]:
         idx = np.flatnonzero(episode == e)
         extractor.reset()
-        seq = []
-        for t in idx:
-            if not preinit:
-                extractor.reset()
-            seq.append(extractor.step(frames[t:t + 1], return_masks=True)[1][0].cpu())
+        seq = [extractor.step(frames[t:t + 1], return_masks=True)[1][0].cpu() for t in idx]
         s, n = slot_consistency(torch.stack(seq), torch.as_tensor(masks[idx]))
         same, total = same + s, total + n
     return same / max(total, 1)

@@ -432,10 +432,17 @@ def load_checkpoint(path: str, expect: str | None = None, device: str = "cpu",
 
 
 class SlotsExtractor:
-    """Frozen, batched slot extractor: reset() at episode start, then step(obs) each env step."""
+    """Frozen, batched slot extractor: reset() at episode start, then step(obs) each env step.
 
-    def __init__(self, model: nn.Module, device: str = "auto"):
+    Where Slot Attention starts at step t+1: from the slots of step t (pre-initialisation, the paper's §4.1), which
+    keeps each object in its slot when the model samples its starting slots; a model with learned starting slots
+    (slot_init="learned") starts every step from those instead, since each learned slot binds the same kind of
+    object in every frame by itself (`pretrain_slots.py evaluate` measures both as consistency_preinit / _fresh).
+    preinit=True or False overrides that rule."""
+
+    def __init__(self, model: nn.Module, device: str = "auto", preinit: bool | None = None):
         self.device = pick_device(device)
+        self.preinit = model.cfg.slot_init != "learned" if preinit is None else preinit
         self.model = model.to(self.device).eval().requires_grad_(False)
         self.num_slots, self.slot_dim = model.cfg.num_slots, model.cfg.slot_dim
         self.image_size = model.cfg.image_size
@@ -475,7 +482,7 @@ class SlotsExtractor:
                              f"{self.image_size}x{self.image_size}; make the env with size={self.image_size}")
         if self.slots is not None and self.slots.shape[0] != B:
             raise ValueError(f"batch size changed from {self.slots.shape[0]} to {B}; call reset() first")
-        self.slots, masks = self.model.encode(image, self.slots)               # pre-initialised from step t-1
+        self.slots, masks = self.model.encode(image, self.slots if self.preinit else None)
         if not return_masks:
             return self.slots
         return self.slots, grid_masks(masks, H)

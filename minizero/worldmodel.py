@@ -11,7 +11,7 @@ beside the prediction error mean (z^_{t+k} - z_{t+k})^2 and the same three numbe
 (z^_{t+k} = z_t). Each agent is measured in its own latent space: ObjectZero in slots (the frozen encoder's, or
 ground-truth ones with --slots oracle), EZ-V2 in its monolithic CNN state, so the numbers compare how well each
 model predicts its own state, not which space is easier. Learned slots keep their order within an episode
-(pre-initialisation, §4.1), not across episodes: a prediction is ranked against other episodes' states in
+(slots.SlotsExtractor), not always across episodes: a prediction is ranked against other episodes' states in
 whatever order their slots came out, as C-SWM's latent ranking does.
 
     python minizero/worldmodel.py runs/ObjectReaching_objectzero_s0/checkpoint.pt runs/ObjectReaching_ez-v2_s0/checkpoint.pt

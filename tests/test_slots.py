@@ -151,6 +151,24 @@ def test_extractor_preinitialises_and_resets(data):
     assert ex.slots is None
 
 
+def test_a_model_with_learned_starting_slots_starts_every_step_from_them_unless_told(data):
+    import dataclasses
+    model = SLATE(dataclasses.replace(TINY_SLATE, slot_init="learned")).eval()
+    obs, other = data["frames"][:3], data["frames"][3:6]
+    ex = SlotsExtractor(model, device="cpu")
+    assert not ex.preinit and SlotsExtractor(SLATE(TINY_SLATE), device="cpu").preinit
+    ex.step(other)
+    with torch.no_grad():
+        fresh = model.encode(to_image(obs), None)[0]
+    torch.testing.assert_close(ex.step(obs), fresh)               # the previous frames do not matter
+    carry = SlotsExtractor(model, device="cpu", preinit=True)
+    s1 = carry.step(other)
+    with torch.no_grad():
+        carried = model.encode(to_image(obs), s1)[0]
+    torch.testing.assert_close(carry.step(obs), carried)
+    assert not torch.allclose(carried, fresh, atol=1e-4)          # the two rules differ on these frames
+
+
 def test_extractor_reset_refuses_indices_outside_the_batch(data):
     ex = SlotsExtractor(SLATE(TINY_SLATE).eval(), device="cpu")
     with pytest.raises(ValueError, match=r"reset indices \[-1\]"):
