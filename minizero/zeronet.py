@@ -1,5 +1,5 @@
-"""The network interface both agents share (MuZero, EZ-V2; paper §3.1): a config, what an inference returns, and
-initial / recurrent inference built from four parts each net defines.
+"""The network interface both agents share (MuZero, EZ-V2): a config, what an inference returns, and
+initial / recurrent inference built from four parts each net defines (paper §3.2, Table 1).
 
     initial_inference(o)      s = represent(o);        v, p = predict(s)
     recurrent_inference(s, a) s' = dynamics(s, a);     r = predict_reward(s');  v, p = predict(s')
@@ -36,8 +36,8 @@ class NetConfig:
     zero_init_heads: bool = True
     """zero the last layer of the reward, policy and value heads (EZ-V2 init_zero)"""
     zero_init_value: bool = True
-    """zero the value output also for continuous actions (EZ-V2 does not; with returns <= 1 an untrained
-    value head started at v = 20.8 on an ObjectReaching observation, and early TD targets inherit it)"""
+    """zero the value output also for continuous actions (EZ-V2 does not): the first TD targets bootstrap from an
+    untrained value head, which starts at v = 0 instead of wherever random weights put it"""
     zero_init_policy: bool = True
     """zero a continuous policy's output (mu = 0) even with zero_init_heads off, so the first episodes' actions
     spread over [-1, 1]: a random last layer on slots of a large norm saturates tanh(mu) and holds each joint at a
