@@ -145,6 +145,17 @@ def cosine(step: int, total: int, start: float, end: float) -> float:
 
 
 @torch.no_grad()
+@torch.no_grad()
+def tokens_used(model: SLATE, frames: np.ndarray, batch: int = 256) -> int:
+    """How many of SLATE's dVAE tokens the frames' patches take (argmax): a codebook that has collapsed to a few
+    tokens cannot tell small objects apart, and the transformer decoder's targets then do not show them."""
+    device = next(model.parameters()).device
+    seen = torch.zeros(model.cfg.vocab_size, dtype=torch.bool)
+    for i in range(0, len(frames), batch):
+        seen[model.dvae.encoder(to_image(frames[i:i + batch]).to(device)).argmax(1).unique().cpu()] = True
+    return int(seen.sum())
+
+
 def discovery_metrics(model: nn.Module, frames: np.ndarray, masks: np.ndarray, batch: int = 64) -> dict:
     """FG-ARI and mBO of the slot masks against ground-truth masks on the given frames, and per object id the mean
     best IoU over the frames it is in ("best_iou_by_id"; id 1 is the robot, e.g. ObjectReaching's finger: FG-ARI
@@ -450,6 +461,8 @@ def evaluate(args: EvaluateArgs) -> dict:
                                                                                   data["masks"]).items()}
         metrics["background_share"] = {k: round(v, 4) for k, v in background_shares(owners, data["frames"],
                                                                                     data["masks"]).items()}
+    if isinstance(model, SLATE):
+        metrics["tokens_used"] = tokens_used(model, data["frames"])
     extractor = SlotsExtractor(model, args.device)
     extractor.reset()
     metrics["distinct_slots"] = round(distinct_slots(extractor.step(data["frames"][:256], return_masks=True)[1]), 3)
@@ -469,6 +482,8 @@ def evaluate(args: EvaluateArgs) -> dict:
           f"{metrics['consistency_preinit']:.3f} | {metrics['consistency_fresh']:.3f} |")
     print(f"distinct slots per image (the rest duplicate one of them): {metrics['distinct_slots']:.2f} of "
           f"{model.cfg.num_slots}")
+    if "tokens_used" in metrics:
+        print(f"dVAE tokens the held-out frames take: {metrics['tokens_used']} of {model.cfg.vocab_size}")
     print("best IoU per object id (1 = the robot):", metrics["best_iou_by_id"])
     if "best_iou_by_name" in metrics:
         print("best IoU by object (the blue cube is the target):", metrics["best_iou_by_name"])

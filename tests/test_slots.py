@@ -405,3 +405,17 @@ def test_distinct_slots_counts_duplicates_once():
     dup = torch.cat([masks, masks[:, :1] / 2, masks[:, 1:2] + 1e-4], dim=1)      # 5 slots, 2 copies of earlier ones
     assert distinct_slots(masks) == 3.0 and distinct_slots(dup) == 3.0
     assert distinct_slots(torch.full((4, 6, 8, 8), 1 / 6)) == 1.0                # uniform attention: one region
+
+
+def test_tokens_used_counts_the_distinct_dvae_tokens_the_frames_take(data):
+    from minizero.pretrain_slots import tokens_used
+    torch.manual_seed(0)
+    model = SLATE(TINY_SLATE).eval()
+    last = model.dvae.encoder[-1]
+    noise = np.random.default_rng(0).integers(0, 256, (8, 32, 32, 3), dtype=np.uint8)
+    with torch.no_grad():
+        last.bias.zero_()                                                  # the patches alone pick the tokens
+    assert 1 < tokens_used(model, noise) <= TINY_SLATE.vocab_size
+    with torch.no_grad():
+        last.weight.zero_(); last.bias[3] = 1.0                            # every patch's argmax is token 3
+    assert tokens_used(model, noise) == 1
