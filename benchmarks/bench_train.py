@@ -5,8 +5,13 @@ slots, actions and search targets: an update's cost depends on the shapes, not t
 train.learn_step, split into sampling, value targets (the target net on the TD bootstrap rows), reanalysis
 (a fresh search with the target net), the unroll forward of eq. 1, backward and the optimiser step.
 
+`--progress CSV` instead reads a run's progress.csv and prints what each 1k env steps cost between two of its rows,
+split into learning, search, env stepping, evaluation and slot encoding (the main job's benchmark; its timers are
+cumulative seconds).
+
 Run: python benchmarks/bench_train.py                        (the default run: ObjectReaching, learned slots)
      python benchmarks/bench_train.py --updates 50 --agent ez-v2    (any train.py flags)
+     python benchmarks/bench_train.py --progress runs/ObjectReaching_objectzero_s0/progress.csv --rows 1 2
 """
 
 import argparse
@@ -44,7 +49,37 @@ def filled_replay(cfg, net, obs_shape, episodes: int, length: int, gen: torch.Ge
     return replay
 
 
+PHASES = ("learn", "search", "env", "eval", "encode")
+
+
+def cost_per_1k(csv_path: str, first: int, last: int) -> dict:
+    """Wall seconds per 1k env steps between rows `first` and `last` (0 = the first evaluation) of a progress.csv,
+    and each timer's share of them; also the seconds per update."""
+    import csv
+    rows = list(csv.DictReader(open(csv_path)))
+    a, b = rows[first], rows[last]
+    steps = (int(b["env_steps"]) - int(a["env_steps"])) / 1000
+    if steps <= 0:
+        raise ValueError(f"rows {first} and {last} of {csv_path} span no env steps; pick two rows in order")
+    out = {"wall": (float(b["wall_time"]) - float(a["wall_time"])) / steps}
+    out.update({k: (float(b[f"time_{k}"]) - float(a[f"time_{k}"])) / steps for k in PHASES})
+    updates = int(b["updates"]) - int(a["updates"])
+    out["s_per_update"] = (float(b["time_learn"]) - float(a["time_learn"])) / updates if updates else float("nan")
+    return out
+
+
 def main(argv=None):
+    if argv is None:
+        argv = sys.argv[1:]
+    if "--progress" in argv:
+        q = argparse.ArgumentParser(description="cost per 1k env steps from a run's progress.csv")
+        q.add_argument("--progress", required=True)
+        q.add_argument("--rows", type=int, nargs=2, default=(0, -1), help="the two rows (0 = the first evaluation)")
+        a = q.parse_args(argv)
+        c = cost_per_1k(a.progress, *a.rows)
+        print("wall s per 1k env steps:", round(c["wall"], 1), "|", ", ".join(f"{k} {c[k]:.1f}" for k in PHASES),
+              f"| {c['s_per_update']:.2f} s per update")
+        return c
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--updates", type=int, default=30, help="timed updates (after 3 untimed ones)")
     p.add_argument("--episodes", type=int, default=100, help="episodes in the replay")

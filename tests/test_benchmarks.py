@@ -4,6 +4,7 @@ import os
 import subprocess
 import sys
 
+import pytest
 import torch
 
 from minizero.slots import DEFAULT_SLOTS
@@ -85,3 +86,15 @@ def test_bench_train_splits_an_update_into_its_phases():
     _, phases = bench_train.main(["--updates", "2", "--episodes", "3"] + flags[:-1] + ["0"])
     assert "reanalysis" not in phases                                         # no reanalysis: no search timed
 
+
+
+def test_cost_per_1k_reads_the_timers_between_two_rows(tmp_path):
+    import bench_train
+    path = tmp_path / "progress.csv"
+    cols = "env_steps,updates,wall_time,time_learn,time_search,time_env,time_eval,time_encode"
+    path.write_text(f"{cols}\n5000,0,400,0,200,50,80,30\n10000,625,1900,1200,390,110,110,52\n")
+    c = bench_train.cost_per_1k(str(path), 0, 1)
+    assert c["wall"] == 300 and c["learn"] == 240 and c["search"] == 38 and c["encode"] == 4.4
+    assert abs(c["s_per_update"] - 1200 / 625) < 1e-12
+    with pytest.raises(ValueError, match="span no env steps"):
+        bench_train.cost_per_1k(str(path), 1, 0)
