@@ -465,7 +465,7 @@ class SlotsExtractor:
             raise ValueError(f"reset indices {idx.tolist()} are not batch entries "
                              f"{'0..' + str(B - 1) if B is not None else '(>= 0)'}; pass each env's index "
                              f"in the batch step() encodes, or reset() for all")
-        if self.slots is None:                                                 # no slots yet: all start fresh
+        if self.slots is None or not self.preinit:                             # every step starts fresh anyway
             return
         idx = idx.to(self.device)
         if len(idx):
