@@ -82,8 +82,6 @@ class StartError(ValueError):
     disk left as it was. main prints it as one error line."""
 
 
-
-
 def file_sha256(path: str) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:

@@ -50,9 +50,11 @@ class PretrainArgs:
     slot_init: str = "sampled"
     """fresh slots: 'sampled' (paper) or 'learned' (BO-QSA: K learned starting slots; see slots.SlotAttention)"""
     backbone: str = "patch_ae"
-    """DINOSAUR backbone: 'patch_ae', 'pixels' or 'timm:<name>' (see DinosaurConfig.backbone)"""
+    """DINOSAUR backbone: 'patch_ae', 'pixels' or 'vit' (see DinosaurConfig.backbone)"""
     backbone_weights: str = ""
-    """DINOSAUR: local weights file for a timm backbone"""
+    """DINOSAUR backbone 'vit': a local DINO / DINOv2 weights file (minizero/vit.py says where to get one)"""
+    vit_image_size: int = 224
+    """DINOSAUR backbone 'vit': the side frames are resized to for the ViT (paper: 224)"""
     patch_size: int = 2
     """DINOSAUR backbone 'pixels': patch side"""
     init_from: str = ""
@@ -136,8 +138,8 @@ def build_model(args: PretrainArgs, image_size: int) -> nn.Module:
         return SLATE(SlateConfig(image_size=image_size, vocab_size=args.vocab_size, num_slots=k, slot_dim=args.slot_dim,
                                  encoder=args.encoder, slot_init=args.slot_init))
     return DINOSAUR(DinosaurConfig(image_size=image_size, num_slots=k, slot_dim=args.slot_dim, backbone=args.backbone,
-                                   backbone_weights=args.backbone_weights, patch_size=args.patch_size,
-                                   slot_init=args.slot_init))
+                                   backbone_weights=args.backbone_weights, vit_image_size=args.vit_image_size,
+                                   patch_size=args.patch_size, slot_init=args.slot_init))
 
 
 def cosine(step: int, total: int, start: float, end: float) -> float:

@@ -25,7 +25,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from minizero.common import atomic_torch_save, pick_device
+from minizero.common import atomic_torch_save, file_sha256, pick_device
+from minizero.vit import load_vit
 
 CHECKPOINT_FORMAT = "minizero.slots/1"
 # K = objects + background, the robot counting as objects; ObjectReaching: 10, as OCRL and the authors use for
@@ -267,13 +268,16 @@ class DinosaurConfig:
     backbone: str = "patch_ae"
     """'patch_ae' = our own conv patch autoencoder pretrained on the env's frames (NOT DINO); 'pixels' = the image's
     own patch_size x patch_size pixel patches (NOT DINO: the decoder reconstructs pixels, and a small trainable
-    CNN plus a soft position embedding feeds Slot Attention); or 'timm:<model name>'"""
+    CNN plus a soft position embedding feeds Slot Attention); or 'vit' = a DINO / DINOv2 ViT from backbone_weights
+    (vit.py; the paper's: DINO ViT-B/8 at 224 px)"""
     patch_size: int = 2
     """pixel patch side for backbone 'pixels' (2: 32x32 masks at 64 px)"""
     backbone_weights: str = ""
-    """local weights file for a timm backbone (e.g. DINO ViT-S/8); timm is imported only then"""
+    """backbone 'vit': a local DINO / DINOv2 weights file (.pth, vit.py says where to get one)"""
+    vit_image_size: int = 224
+    """backbone 'vit': frames are resized (bilinear) to this side before the ViT (paper: 224, 784 tokens of ViT-B/8)"""
     feature_dim: int = 64
-    """backbone feature size (patch_ae width; set from the model for timm)"""
+    """backbone feature size (patch_ae width; a ViT's is its own)"""
 
 
 class PatchAutoencoder(nn.Module):
@@ -300,26 +304,21 @@ class PixelPatches(nn.Module):
         return F.unfold(image, self.patch, stride=self.patch).transpose(1, 2)
 
 
-class TimmBackbone(nn.Module):
-    """A frozen timm ViT loaded from a local file (e.g. DINO); patch tokens only."""
+class ViTBackbone(nn.Module):
+    """A frozen DINO / DINOv2 ViT (vit.py) from a local weights file: frames resized to `size`, ImageNet-normalised,
+    the last block's patch tokens out. Its weights stay in their file: slot checkpoints hold the file's path and
+    sha256, not the ViT."""
 
-    def __init__(self, name: str, weights: str):
+    def __init__(self, weights: str, size: int):
         super().__init__()
-        try:
-            import timm
-        except ImportError as e:
-            raise ValueError(f"backbone 'timm:{name}' needs the timm package (pip install timm); "
-                             "or use backbone='patch_ae'") from e
-        if not os.path.isfile(weights):
-            raise ValueError(f"backbone_weights={weights!r} is not a file; pass a local DINO weights file")
-        self.vit = timm.create_model(name, pretrained=False, num_classes=0)
-        self.vit.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True), strict=False)
-        self.mean = nn.Parameter(torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), requires_grad=False)
-        self.std = nn.Parameter(torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), requires_grad=False)
+        self.vit, self.size = load_vit(weights), size
+        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
 
-    def forward(self, image):
-        feats = self.vit.forward_features((image - self.mean) / self.std)      # [B, 1 + N, F]
-        return feats[:, getattr(self.vit, "num_prefix_tokens", 1):]
+    def forward(self, image):                                                  # [B, 3, H, W] -> [B, N, F]
+        if image.shape[-1] != self.size:
+            image = F.interpolate(image, size=(self.size, self.size), mode="bilinear", align_corners=False)
+        return self.vit.features((image - self.mean) / self.std)
 
 
 class DINOSAUR(nn.Module):
@@ -330,10 +329,10 @@ class DINOSAUR(nn.Module):
             self.backbone = PatchAutoencoder(cfg.feature_dim)
         elif cfg.backbone == "pixels":
             self.backbone = PixelPatches(cfg.patch_size)
-        elif cfg.backbone.startswith("timm:"):
-            self.backbone = TimmBackbone(cfg.backbone.removeprefix("timm:"), cfg.backbone_weights)
+        elif cfg.backbone == "vit":
+            self.backbone = ViTBackbone(cfg.backbone_weights, cfg.vit_image_size)
         else:
-            raise ValueError(f"DinosaurConfig.backbone must be 'patch_ae', 'pixels' or 'timm:<name>', got {cfg.backbone!r}")
+            raise ValueError(f"DinosaurConfig.backbone must be 'patch_ae', 'pixels' or 'vit', got {cfg.backbone!r}")
         self.backbone.requires_grad_(False)                                    # frozen features are the target
         with torch.no_grad():
             n, fdim = self.backbone(torch.zeros(1, 3, cfg.image_size, cfg.image_size)).shape[1:]
@@ -395,8 +394,12 @@ MODELS = {"slate": (SLATE, SlateConfig), "dinosaur": (DINOSAUR, DinosaurConfig)}
 def save_checkpoint(path: str, model: nn.Module, meta: dict | None = None) -> None:
     """Atomic write (minizero.common): a killed run never leaves half a checkpoint."""
     name = "slate" if isinstance(model, SLATE) else "dinosaur"
+    state, meta = model.state_dict(), dict(meta or {})
+    if isinstance(model.backbone if name == "dinosaur" else None, ViTBackbone):  # the ViT stays in its own file
+        state = {k: v for k, v in state.items() if not k.startswith("backbone.")}
+        meta["backbone_sha256"] = file_sha256(model.cfg.backbone_weights)
     blob = {"format": CHECKPOINT_FORMAT, "model": name, "config": asdict(model.cfg),
-            "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, "meta": meta or {}}
+            "state_dict": {k: v.detach().cpu() for k, v in state.items()}, "meta": meta}
     atomic_torch_save(blob, path)
 
 
@@ -426,8 +429,18 @@ def load_checkpoint(path: str, expect: str | None = None, device: str = "cpu",
                              f"one: pass one of the current scene (--slots-checkpoint), or pretrain one with python "
                              f"minizero/pretrain_slots.py pretrain --env {env}")
     cls, cfg_cls = MODELS[blob["model"]]
-    model = cls(cfg_cls(**blob["config"]))
-    model.load_state_dict(blob["state_dict"])
+    cfg = cfg_cls(**blob["config"])
+    if "backbone_sha256" in meta:  # DINOSAUR on a ViT whose weights file the checkpoint names
+        where = cfg.backbone_weights
+        if not os.path.isfile(where) or file_sha256(where) != meta["backbone_sha256"]:
+            raise ValueError(f"{path!r} was pretrained on the ViT weights {where!r} (sha256 "
+                             f"{meta['backbone_sha256'][:12]}...), which are {'changed' if os.path.isfile(where) else 'not there'}: "
+                             "put that file back at that path")
+    model = cls(cfg)
+    missing, unexpected = model.load_state_dict(blob["state_dict"], strict="backbone_sha256" not in meta)
+    if unexpected or any(not k.startswith("backbone.") for k in missing):
+        raise ValueError(f"{path!r} does not fit a {blob['model']} model of its own config: missing {missing[:4]}, "
+                         f"unexpected {unexpected[:4]}")
     return model.to(pick_device(device)).eval(), meta
 
 
