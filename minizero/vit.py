@@ -66,7 +66,7 @@ class ViT(nn.Module):
     """A DINO / DINOv2 ViT whose sizes are those of a state dict in the published layout (see the module doc)."""
 
     def __init__(self, dim: int, depth: int, patch: int, grid: int, mlp_dim: int, registers: int = 0,
-                 layer_scale: bool = False):
+                 layer_scale: bool = False, mask_token: bool = False):
         super().__init__()
         if dim % HEAD_DIM:
             raise ValueError(f"ViT width {dim} is not a multiple of {HEAD_DIM} (dims per head in DINO's ViTs)")
@@ -77,21 +77,25 @@ class ViT(nn.Module):
         self.pos_embed = nn.Parameter(torch.zeros(1, 1 + grid * grid, dim))
         if registers:
             self.register_tokens = nn.Parameter(torch.zeros(1, registers, dim))
-        if layer_scale:  # DINOv2's checkpoints hold it (masked-image training); unused here
+        if mask_token:  # DINOv2's checkpoints hold it (masked-image training); unused here
             self.mask_token = nn.Parameter(torch.zeros(1, dim))
         self.blocks = nn.ModuleList(Block(dim, mlp_dim, layer_scale) for _ in range(depth))
         self.norm = nn.LayerNorm(dim, eps=1e-6)
         self.prefix = 1 + registers                                            # tokens before the patches
 
     def position_embedding(self, side: int) -> torch.Tensor:
-        """[1, 1 + side^2, dim]: the trained grid's patch embeddings resized (bicubic) to side x side, as DINO does
-        it (a scale factor of (side + 0.1) / grid, whose 0.1 keeps the output side from rounding down)."""
+        """[1, 1 + side^2, dim]: the trained grid's patch embeddings resized (bicubic) to side x side, as the
+        published models do it: DINO and DINOv2 by a scale factor of (side + 0.1) / grid (the 0.1 keeps the output
+        side from rounding down), DINOv2 with registers to the size itself, antialiased."""
         cls, grid = self.pos_embed[:, :1], self.pos_embed[:, 1:]
         if side != self.grid:
             g = grid.reshape(1, self.grid, self.grid, -1).permute(0, 3, 1, 2)
-            scale = (side + 0.1) / self.grid
-            grid = F.interpolate(g, scale_factor=(scale, scale), mode="bicubic").permute(0, 2, 3, 1)
-            grid = grid.reshape(1, side * side, -1)
+            if self.prefix > 1:
+                g = F.interpolate(g, size=(side, side), mode="bicubic", antialias=True)
+            else:
+                scale = (side + 0.1) / self.grid
+                g = F.interpolate(g, scale_factor=(scale, scale), mode="bicubic")
+            grid = g.permute(0, 2, 3, 1).reshape(1, side * side, -1)
         return torch.cat([cls, grid], dim=1)
 
     def features(self, image: torch.Tensor) -> torch.Tensor:
@@ -121,7 +125,7 @@ def sizes_of(state: dict) -> dict:
     depth = 1 + max(int(k.split(".")[1]) for k in state if k.startswith("blocks."))
     return dict(dim=dim, depth=depth, patch=patch, grid=grid, mlp_dim=state["blocks.0.mlp.fc1.weight"].shape[0],
                 registers=state["register_tokens"].shape[1] if "register_tokens" in state else 0,
-                layer_scale="blocks.0.ls1.gamma" in state)
+                layer_scale="blocks.0.ls1.gamma" in state, mask_token="mask_token" in state)
 
 
 def load_vit(path: str) -> ViT:

@@ -1,7 +1,8 @@
 """Tests for minizero/vit.py (DINO's ViT) and DINOSAUR on it, against DINO's own code's outputs.
 
-data/reference/dino_vit_reference.pt was written by benchmarks/record_dino_reference.py with DINO's
-vision_transformer.py: a small ViT in DINO's key layout, two inputs, and DINO's last-block patch tokens for them.
+data/reference/dino_vit_reference.pt was written by benchmarks/record_dino_reference.py with DINO's and DINOv2's own
+vision_transformer.py: a small ViT of each in its published key layout, two inputs, and each one's last-block patch
+tokens for them.
 """
 import os
 
@@ -29,12 +30,14 @@ def weights(tmp_path, ref):
     return path
 
 
-def test_the_vit_computes_what_dinos_code_computes_on_its_grid_and_interpolated(ref, weights):
-    vit = load_vit(weights)
-    assert (vit.patch, vit.grid, len(vit.blocks), vit.blocks[0].heads) == (8, 4, 2, 1)
+@pytest.mark.parametrize("prefix", ["", "v2_"])   # DINO; DINOv2 with layer scale and 2 registers
+def test_the_vit_computes_what_dinos_code_computes_on_its_grid_and_interpolated(tmp_path, ref, prefix):
+    torch.save(ref[f"{prefix}state"], tmp_path / "vit.pth")
+    vit = load_vit(str(tmp_path / "vit.pth"))
+    assert (vit.patch, vit.grid, len(vit.blocks), vit.blocks[0].heads, vit.prefix) == (8, 4, 2, 1, 3 if prefix else 1)
     with torch.no_grad():
-        torch.testing.assert_close(vit.features(ref["x32"]), ref["out32"], atol=2e-5, rtol=1e-4)
-        torch.testing.assert_close(vit.features(ref["x64"]), ref["out64"], atol=2e-5, rtol=1e-4)   # pos interpolated
+        torch.testing.assert_close(vit.features(ref["x32"]), ref[f"{prefix}out32"], atol=2e-5, rtol=1e-4)
+        torch.testing.assert_close(vit.features(ref["x64"]), ref[f"{prefix}out64"], atol=2e-5, rtol=1e-4)  # interpolated
     assert not any(p.requires_grad for p in vit.parameters())
 
 
@@ -53,7 +56,8 @@ def test_published_checkpoint_layouts_load_and_the_paper_vit_has_its_sizes(tmp_p
                   for n, s in (("attn.qkv.weight", (2304, 768)), ("mlp.fc1.weight", (3072, 768)))}}
         sizes = sizes_of(b8)
         vit = ViT(**sizes)
-    assert sizes == dict(dim=768, depth=12, patch=8, grid=28, mlp_dim=3072, registers=0, layer_scale=False)
+    assert sizes == dict(dim=768, depth=12, patch=8, grid=28, mlp_dim=3072, registers=0, layer_scale=False,
+                         mask_token=False)
     assert 85.5e6 < sum(p.numel() for p in vit.parameters()) < 86.5e6
     assert vit.blocks[0].heads == 12
 
