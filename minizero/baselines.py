@@ -1,4 +1,4 @@
-"""OCRL baseline of the paper's Fig. 2 (§6): PPO over the same frozen slots, pooled by a Transformer encoder.
+"""The model-free object-centric baselines of the paper's Fig. 2 (§6): OCRL, OC-SA and OC-CA, all PPO.
 
 OCRL (Yoon et al. 2023, github.com/jsikyoon/OCRL) feeds the K slots of a frozen object-centric encoder to
 PPO (Schulman et al. 2017) through a Transformer encoder with a learned CLS token, whose output is the
@@ -19,6 +19,18 @@ Each holds PPO as it was after its last finished update: a rollout still being c
 steps are not counted. A run dir that already holds a run is refused unless --resume continues it or --overwrite
 replaces it (train.py's rules); every setting is checked before any work.
 
+OC-SA and OC-CA (Stanic et al. 2023, "Learning to generalize with object-centric agents in the open world survival
+game Crafter", `--method oc-sa | oc-ca`) read the env's pixels instead: their Slot Attention over a CNN is trained
+online, by the PPO loss alone, with the policy (not pretrained, not frozen), and the slots are pooled by
+self-attention with a CLS token (OC-SA, the Transformer encoder above) or by cross-attention from one learned query
+(OC-CA):
+
+    s_t = SlotAttention(CNN(o_t) + positions)                       (Locatello et al. 2020; K learned starting slots)
+    OC-SA: h = TransformerEncoder([cls; W s^1_t; ...; W s^K_t])[0]    OC-CA: h = MultiHeadAttention(q, W s_t, W s_t)
+
+Our CNN is small for 2 CPU cores (two 5x5 stride-2 convs and a 3x3 one: 16 x 16 positions at 64 px), and the
+starting slots are learned (BO-QSA), so a frame's features are the same in a rollout and in PPO's update.
+
 Evaluation is train.py's: success rate and mean return over 30 episodes with the same episode seeds
 (10_000 + episode) every time, logged against env steps to <run_dir>/progress.csv in train.py's columns,
 so plot.py draws both. Needs `pip install -r requirements-baselines.txt` (stable-baselines3).
@@ -26,6 +38,7 @@ so plot.py draws both. Needs `pip install -r requirements-baselines.txt` (stable
 Run (from the repo root):
     python minizero/baselines.py --env ObjectReaching --env-steps 500000 --seed 0 \
         --run-dir data/results/ObjectReaching/ocrl/seed0
+    python minizero/baselines.py --method oc-sa --env ObjectReaching --env-steps 30000    # or --method oc-ca
     python minizero/baselines.py --env Shapes2D --env-steps 100000 --lr 1e-4 --ent-coef 0.01
     python minizero/baselines.py ... --resume    # continue a stopped run (same flags; --env-steps may grow)
     python minizero/baselines.py ... --overwrite # start afresh in a run dir that holds a run
@@ -63,6 +76,7 @@ from minizero.selfplay import (ORACLE_OBJECTS, check_slots_checkpoint, check_slo
                                make_envs, oracle_slots)
 # the same slots and CSV format as ObjectZero's runs
 from minizero.config import SHIPPED_SLOTS
+from minizero.slots import DEFAULT_SLOTS
 from minizero.train import write_csv
 
 try:
@@ -79,6 +93,9 @@ except ImportError as e:  # optional dependency: only this baseline needs it
 class Config:
     """OCRL's PPO on frozen slots. Defaults are OCRL's (configs/sb3/ppo.yaml, pooling/transformer.yaml)."""
 
+    method: str = "ocrl"
+    """ocrl (PPO on the frozen slots, Transformer pooling) | oc-sa | oc-ca (PPO on pixels, Slot Attention trained
+    online, pooled by self-attention / by cross-attention from a learned query)."""
     env: str = "ObjectReaching"
     """ObjectReaching | BlockLifting | Shapes2D (envs.py)."""
     seed: int = 0
@@ -86,7 +103,7 @@ class Config:
     device: str = "auto"
     """auto (CUDA when present) | cpu | cuda."""
     run_dir: str = ""
-    """Where progress.csv, model.zip and state.json go; default runs/<env>_ocrl_s<seed>."""
+    """Where progress.csv, model.zip and state.json go; default runs/<env>_<method>_s<seed>."""
     resume: bool = False
     """Continue from <run_dir>/model.zip and state.json (PPO's weights, optimizer and step count; the CSV rows).
     The envs start new episodes, so a resumed run is not bit-exact with an uninterrupted one."""
@@ -96,8 +113,12 @@ class Config:
     slots_checkpoint: str = ""
     """Frozen slots extractor; default: the env's entry in config.py's SHIPPED_SLOTS (the same slots as ObjectZero)."""
     slots: str = "learned"
-    """learned (the frozen extractor above) | oracle (ground-truth object slots from the simulator's masks,
+    """ocrl: learned (the frozen extractor above) | oracle (ground-truth object slots from the simulator's masks,
     selfplay.oracle_slots: the same diagnostic upper bound as train.py's --slots oracle)."""
+    num_slots: int = 0
+    """oc-sa / oc-ca: slots of the online Slot Attention; 0 = the env's slot count (slots.DEFAULT_SLOTS)."""
+    slot_dim: int = 64
+    """oc-sa / oc-ca: slot size (and the CNN's width)."""
     env_steps: int = 500_000
     """Total env steps (summed over envs; rounded up to whole rollouts). OCRL: 2M."""
     num_envs: int = 4
@@ -170,15 +191,23 @@ RANGES = {
     "num_layers": (AT_LEAST_1, "encoder layers"),
     "dim_feedforward": (AT_LEAST_1, "the feed-forward width"),
     "dropout": (SHARE, "the share of activations dropped"),
+    "num_slots": (AT_LEAST_0, "slots of the online Slot Attention; 0 = the env's"),
+    "slot_dim": (AT_LEAST_1, "the online slots' size"),
 }
+METHODS = ("ocrl", "oc-sa", "oc-ca")
 
 
 def validate(cfg: Config) -> Config:
     """Refuse a setting the run cannot use, naming the flag, the value and the fix; fill in the defaults that
     depend on other settings (run_dir, slots_checkpoint). Reads nothing on disk and writes nothing: the run dir and
     the files are checked when the run starts (open_run)."""
+    if cfg.method not in METHODS:
+        raise ValueError(f"--method {cfg.method!r} is not known; choose one of {', '.join(METHODS)}")
     if cfg.env not in SHIPPED_SLOTS:
         raise ValueError(f"--env {cfg.env!r} is not known; choose one of {', '.join(SHIPPED_SLOTS)}")
+    if cfg.method != "ocrl" and (cfg.slots != "learned" or cfg.slots_checkpoint):
+        raise ValueError(f"--method {cfg.method} learns its own slots from pixels: drop --slots and "
+                         "--slots-checkpoint (they choose the frozen slots of --method ocrl)")
     if cfg.slots not in ("learned", "oracle"):
         raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned or oracle")
     check_ranges(cfg, RANGES)
@@ -192,8 +221,8 @@ def validate(cfg: Config) -> Config:
     if cfg.resume and cfg.overwrite:
         raise ValueError("--resume continues the run in --run-dir and --overwrite deletes it: pass one of them")
     if not cfg.run_dir:
-        cfg.run_dir = os.path.join("runs", f"{cfg.env}_ocrl_s{cfg.seed}")
-    if cfg.slots == "learned" and not cfg.slots_checkpoint:
+        cfg.run_dir = os.path.join("runs", f"{cfg.env}_{cfg.method}_s{cfg.seed}")
+    if cfg.method == "ocrl" and cfg.slots == "learned" and not cfg.slots_checkpoint:
         cfg.slots_checkpoint = SHIPPED_SLOTS[cfg.env]
     return cfg
 
@@ -243,8 +272,11 @@ class OracleSlotsObservation(SlotsObservation):
         pass  # ground truth carries nothing from step to step
 
 
-def make_slot_envs(cfg: Config, n: int, model: nn.Module | None, device: str) -> list[SlotsObservation]:
+def make_slot_envs(cfg: Config, n: int, model: nn.Module | None, device: str) -> list[gym.Env]:
+    """The envs PPO steps: their pixels (oc-sa, oc-ca), frozen slots or ground-truth slots (ocrl)."""
     envs = make_envs(cfg, n)  # train.make_envs reads env, max_episode_steps
+    if cfg.method != "ocrl":
+        return envs
     if cfg.slots == "oracle":
         return [OracleSlotsObservation(e, ORACLE_OBJECTS[cfg.env]) for e in envs]
     return [SlotsObservation(e, model, device) for e in envs]
@@ -253,32 +285,69 @@ def make_slot_envs(cfg: Config, n: int, model: nn.Module | None, device: str) ->
 # ----------------------------------------------------------------------------------------------
 # The OCRL pooling: a Transformer encoder over the K slots, read out at a CLS token.
 # ----------------------------------------------------------------------------------------------
+class OnlineSlots(nn.Module):
+    """OC-SA / OC-CA's slots, trained with the policy: [B, 3, H, W] in [0, 1] -> [B, K, D]. A small CNN (two 5x5
+    stride-2 convs, one 3x3) with Slot Attention's soft position embedding, LayerNorm and MLP, then Slot Attention
+    (slots.py) from K learned starting slots."""
+
+    def __init__(self, image_size: int, num_slots: int, slot_dim: int):
+        super().__init__()
+        from minizero.slots import SlotAttention
+
+        d = slot_dim
+        self.cnn = nn.Sequential(nn.Conv2d(3, d, 5, 2, 2), nn.ReLU(), nn.Conv2d(d, d, 5, 2, 2), nn.ReLU(),
+                                 nn.Conv2d(d, d, 3, 1, 1))
+        side = torch.linspace(0, 1, -(-image_size // 4))
+        y, x = torch.meshgrid(side, side, indexing="ij")
+        self.register_buffer("grid", torch.stack([y, x, 1 - y, 1 - x], -1).reshape(1, -1, 4), persistent=False)
+        self.position = nn.Linear(4, d)
+        self.mlp = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, d), nn.ReLU(), nn.Linear(d, d))
+        self.slot_attention = SlotAttention(d, num_slots, d, 2 * d, iters=3, init="learned")
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        features = self.cnn(image).flatten(2).transpose(1, 2) + self.position(self.grid)   # [B, N, D]
+        return self.slot_attention(self.mlp(features))[0]
+
+
 class SlotTransformer(BaseFeaturesExtractor):
-    """[B, K, D] slots -> [B, 64] features: Linear, prepend CLS, Transformer encoder, CLS output, shared MLP."""
+    """[B, K, D] slots -> [B, 64] features: Linear, then pool = 'cls' (prepend CLS, Transformer encoder, CLS output:
+    OCRL, OC-SA) or 'query' (one learned query's multi-head cross-attention over the slots: OC-CA), shared MLP.
+    With `online` ({num_slots, slot_dim}) the observations are images and OnlineSlots makes the slots."""
 
     def __init__(self, observation_space: gym.spaces.Box, d_model: int = 128, nhead: int = 8, num_layers: int = 1,
-                 dim_feedforward: int = 2048, dropout: float = 0.1, mlp: int = 64):
+                 dim_feedforward: int = 2048, dropout: float = 0.1, mlp: int = 64, pool: str = "cls",
+                 online: dict | None = None):
         super().__init__(observation_space, features_dim=mlp)
-        slot_dim = observation_space.shape[-1]
+        self.online = None if online is None else OnlineSlots(observation_space.shape[-1], **online)
+        slot_dim = observation_space.shape[-1] if online is None else online["slot_dim"]
         self.embed = nn.Linear(slot_dim, d_model)
+        self.pool = pool
         self.cls = nn.Parameter(torch.zeros(1, 1, d_model))  # OCRL: zeros, no positional encoding (slots are a set)
-        layer = nn.TransformerEncoderLayer(d_model, nhead, dim_feedforward, dropout, batch_first=True)  # post-LN
-        self.encoder = nn.TransformerEncoder(layer, num_layers, enable_nested_tensor=False)
+        if pool == "cls":
+            layer = nn.TransformerEncoderLayer(d_model, nhead, dim_feedforward, dropout, batch_first=True)  # post-LN
+            self.encoder = nn.TransformerEncoder(layer, num_layers, enable_nested_tensor=False)
+        else:  # the query starts at zeros as OCRL's CLS does; learned
+            self.attend = nn.MultiheadAttention(d_model, nhead, dropout=dropout, batch_first=True)
         # OCRL's sb3_acnet/mlp.yaml shares two ReLU layers between policy and value; SB3 >= 1.8 has no shared
         # net_arch, so they sit here (the same network: the extractor is shared by both heads).
         self.shared = nn.Sequential(nn.Linear(d_model, mlp), nn.ReLU(), nn.Linear(mlp, mlp), nn.ReLU())
 
-    def forward(self, slots: torch.Tensor) -> torch.Tensor:
-        x = self.embed(slots)  # [B, K, d]
-        x = torch.cat([self.cls.expand(len(x), -1, -1), x], dim=1)  # [B, K+1, d]
-        return self.shared(self.encoder(x)[:, 0])  # CLS -> [B, 64]
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        x = self.embed(obs if self.online is None else self.online(obs))  # [B, K, d]
+        cls = self.cls.expand(len(x), -1, -1)
+        if self.pool == "query":
+            return self.shared(self.attend(cls, x, x, need_weights=False)[0][:, 0])  # [B, 64]
+        return self.shared(self.encoder(torch.cat([cls, x], dim=1))[:, 0])  # CLS of [B, K+1, d] -> [B, 64]
 
 
 def policy_kwargs(cfg: Config) -> dict:
+    online = None if cfg.method == "ocrl" else dict(num_slots=cfg.num_slots or DEFAULT_SLOTS.get(cfg.env, 6),
+                                                    slot_dim=cfg.slot_dim)
     return dict(
         features_extractor_class=SlotTransformer,
         features_extractor_kwargs=dict(d_model=cfg.d_model, nhead=cfg.nhead, num_layers=cfg.num_layers,
-                                       dim_feedforward=cfg.dim_feedforward, dropout=cfg.dropout),
+                                       dim_feedforward=cfg.dim_feedforward, dropout=cfg.dropout,
+                                       pool="query" if cfg.method == "oc-ca" else "cls", online=online),
         net_arch=dict(pi=[64], vf=[64]), activation_fn=nn.Tanh, ortho_init=False)  # OCRL sb3_acnet/mlp.yaml
 
 
@@ -412,7 +481,7 @@ def open_run(cfg: Config) -> tuple[dict | None, nn.Module | None]:
     try:
         state = load_state(cfg) if cfg.resume else None
         model_slots = None
-        if cfg.slots == "learned":
+        if cfg.method == "ocrl" and cfg.slots == "learned":
             check_slots_checkpoint(cfg)
             model_slots = load_checkpoint(cfg.slots_checkpoint, env=cfg.env)[0]
             check_slots_image_size(cfg, model_slots)

@@ -1,4 +1,5 @@
-"""baselines.py (OCRL's PPO on frozen slots): a tiny run per env finishes and writes train.py's CSV; `kill` or
+"""baselines.py (OCRL's PPO on frozen slots; OC-SA / OC-CA's PPO on pixels with Slot Attention trained online): a
+tiny run per env and method finishes and writes train.py's CSV; `kill` or
 Ctrl-C saves a checkpoint that --resume continues; the slot pooling ignores slot order; the env wrapper hands out
 slots; the grid parses; bad input is refused by name before any work, and a run dir holding a run is kept unless
 resumed or overwritten (train.py's rules); a signal exits 130 / 143 after saving."""
@@ -48,15 +49,42 @@ def test_tiny_run_writes_the_train_csv(env, tmp_path, slots_ckpt):
     assert (tmp_path / "model.zip").stat().st_size > 0
 
 
-def test_pooling_ignores_slot_order():
+@pytest.mark.parametrize("pool", ["cls", "query"])   # OCRL and OC-SA's Transformer; OC-CA's cross-attention
+def test_pooling_ignores_slot_order(pool):
     space = baselines.gym.spaces.Box(-np.inf, np.inf, (5, 12), np.float32)
     torch.manual_seed(0)
-    pool = baselines.SlotTransformer(space, d_model=16, nhead=2, dim_feedforward=32, dropout=0.0).eval()
+    pool = baselines.SlotTransformer(space, d_model=16, nhead=2, dim_feedforward=32, dropout=0.0, pool=pool).eval()
     x = torch.randn(3, 5, 12)  # [B, K, D]
     out = pool(x)
     assert out.shape == (3, pool.features_dim)
     torch.testing.assert_close(pool(x[:, torch.randperm(5)]), out)  # a set of slots: no positional encoding
     assert not torch.allclose(pool(x[[1, 2, 0]]), out)  # but the batch entries are not mixed up
+
+
+@pytest.mark.parametrize("method", ["oc-sa", "oc-ca"])
+def test_online_slots_are_trained_by_the_policy_loss_and_resume(method, tmp_path):
+    """OC-SA / OC-CA read pixels: the PPO loss trains the CNN and Slot Attention with the heads (nothing frozen), a
+    tiny run writes train.py's CSV, and --resume continues it."""
+    cfg = baselines.validate(baselines.Config(method=method, env="ObjectReaching", d_model=16, nhead=2,
+                                              dim_feedforward=32, slot_dim=16, run_dir=str(tmp_path)))
+    kw = baselines.policy_kwargs(cfg)["features_extractor_kwargs"]
+    assert kw["pool"] == ("query" if method == "oc-ca" else "cls") and kw["online"]["num_slots"] == 10
+    space = baselines.gym.spaces.Box(0, 255, (3, 64, 64), np.uint8)          # SB3 hands images channel-first
+    torch.manual_seed(0)
+    net = baselines.SlotTransformer(space, **kw)
+    net(torch.rand(4, 3, 64, 64)).square().sum().backward()
+    for part in (net.online.cnn, net.online.slot_attention.to_k, net.online.slot_attention.queries):
+        grads = [p.grad for p in (part.parameters() if isinstance(part, torch.nn.Module) else [part])]
+        assert all(g is not None and g.abs().sum() > 0 for g in grads)
+    args = ["--method", method, "--env", "ObjectReaching", "--seed", "1", "--run-dir", str(tmp_path),
+            "--slot-dim", "16"] + TINY
+    proc = run_baseline(args + ["--env-steps", "32"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    proc = run_baseline(args + ["--env-steps", "64", "--resume"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = read_rows(tmp_path / "progress.csv")
+    assert [int(r["env_steps"]) for r in rows] == [32, 64] and int(rows[-1]["updates"]) == 2
+    assert all(0.0 <= float(r["success_rate"]) <= 1.0 for r in rows)
 
 
 def test_wrapper_gives_slots_carried_through_the_episode():
@@ -211,6 +239,8 @@ BAD_INPUTS = [  # (flags, the flag the message must name, the value or reason it
     (["--nhead", "3"], "--nhead", "divisible"),
     (["--seed", "-1"], "--seed", "got -1"),
     (["--env", "Pong"], "--env", "Pong"),
+    (["--method", "ppo"], "--method", "ppo"),
+    (["--method", "oc-sa"], "--method", "drop --slots"),               # ORACLE's --slots oracle is ocrl's flag
     (["--device", "tpu"], "--device", "tpu"),
     (["--resume", "--overwrite"], "--overwrite", "--resume"),
     (["--resume"], "--resume", "model.zip"),
