@@ -166,10 +166,9 @@ class ROCA(nn.Module):
 
 def step(opt, loss, params, max_norm):
     """Minimise loss over params only (torch.autograd.grad: other nets the loss reaches keep their gradients)."""
-    grads = torch.autograd.grad(loss, params)
-    torch.nn.utils.clip_grad_norm_(grads, max_norm)
-    for p, g in zip(params, grads):
+    for p, g in zip(params, torch.autograd.grad(loss, params)):
         p.grad = g
+    torch.nn.utils.clip_grad_norm_(params, max_norm)
     opt.step()
 
 

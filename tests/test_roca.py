@@ -50,7 +50,9 @@ def test_each_optimizer_moves_only_its_own_nets_and_targets_follow_by_tau():
     before = {k: v.clone() for k, v in net.state_dict().items()}
     a_pi, logp = net.policy(b["s"])
     l_actor = (logp - net.q(b["s"], a_pi, net.values).min(-1).values).mean()
-    roca.step(opts["actor"], l_actor, list(net.actor.parameters()), 10.0)   # the actor's loss reaches T, R and V
+    roca.step(opts["actor"], l_actor, list(net.actor.parameters()), 1e-3)   # the actor's loss reaches T, R and V
+    norm = torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in net.actor.parameters()]))
+    assert norm <= 1e-3 * 1.0001                                            # clipped before the step
     after = net.state_dict()
     moved = {k for k in before if not torch.equal(before[k], after[k])}
     assert moved and all(k.startswith("actor.") for k in moved)
