@@ -21,6 +21,7 @@ from __future__ import annotations
 import os
 from dataclasses import asdict, dataclass
 
+import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -36,6 +37,8 @@ DEFAULT_SLOTS = {"ObjectReaching": 10, "Shapes2D": 6, "BlockLifting": 4}
 
 def to_image(obs) -> torch.Tensor:
     """uint8 [B, H, W, 3] (numpy or torch) -> float [B, 3, H, W] in [0, 1]."""
+    if isinstance(obs, np.ndarray) and not obs.flags.writeable:  # a read-only view of an env's frame
+        obs = obs.copy()
     obs = torch.as_tensor(obs)
     if obs.dtype != torch.uint8 or obs.ndim != 4 or obs.shape[-1] != 3:
         raise ValueError(f"expected observations as uint8 [B, H, W, 3], got {obs.dtype} {tuple(obs.shape)}; "

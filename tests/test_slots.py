@@ -419,3 +419,14 @@ def test_tokens_used_counts_the_distinct_dvae_tokens_the_frames_take(data):
     with torch.no_grad():
         last.weight.zero_(); last.bias[3] = 1.0                            # every patch's argmax is token 3
     assert tokens_used(model, noise) == 1
+
+
+def test_read_only_frames_are_read_without_a_warning():
+    """Envs may hand out read-only views of their frames; torch warns on those unless they are copied."""
+    import warnings
+    frames = squares(2)["frames"]
+    frames.flags.writeable = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        x = to_image(frames)
+    assert x.shape == (2, 3, 32, 32) and torch.equal(x, to_image(frames.copy()))
