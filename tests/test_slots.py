@@ -421,12 +421,14 @@ def test_tokens_used_counts_the_distinct_dvae_tokens_the_frames_take(data):
     assert tokens_used(model, noise) == 1
 
 
-def test_read_only_frames_are_read_without_a_warning():
-    """Envs may hand out read-only views of their frames; torch warns on those unless they are copied."""
-    import warnings
+def test_read_only_frames_are_read_without_a_warning(monkeypatch):
+    """Envs may hand out read-only views of their frames; torch warns (once per process) on those unless they are
+    copied first: torch.as_tensor must only ever see writable arrays."""
+    real = torch.as_tensor
+    seen = []
+    monkeypatch.setattr(torch, "as_tensor", lambda x, *a, **k: seen.append(
+        getattr(getattr(x, "flags", None), "writeable", True)) or real(x, *a, **k))
     frames = squares(2)["frames"]
     frames.flags.writeable = False
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        x = to_image(frames)
-    assert x.shape == (2, 3, 32, 32) and torch.equal(x, to_image(frames.copy()))
+    x = to_image(frames)
+    assert seen == [True] and x.shape == (2, 3, 32, 32) and torch.equal(x, to_image(frames.copy()))
