@@ -21,7 +21,8 @@ replaces it (train.py's rules); every setting is checked before any work.
 
 OC-SA and OC-CA (Stanic et al. 2023, "Learning to generalize with object-centric agents in the open world survival
 game Crafter", `--method oc-sa | oc-ca`) read the env's pixels instead: their Slot Attention over a CNN is trained
-online, by the PPO loss alone, with the policy (not pretrained, not frozen), and the slots are pooled by
+online with the policy (not pretrained, not frozen; here by the PPO loss alone, no reconstruction term), and the
+slots are pooled by
 self-attention with a CLS token (OC-SA, the Transformer encoder above) or by cross-attention from one learned query
 (OC-CA):
 
@@ -91,7 +92,8 @@ except ImportError as e:  # optional dependency: only this baseline needs it
 
 @dataclass
 class Config:
-    """OCRL's PPO on frozen slots. Defaults are OCRL's (configs/sb3/ppo.yaml, pooling/transformer.yaml)."""
+    """PPO on frozen slots (OCRL) or on pixels with online slots (OC-SA, OC-CA). Defaults are OCRL's
+    (configs/sb3/ppo.yaml, pooling/transformer.yaml)."""
 
     method: str = "ocrl"
     """ocrl (PPO on the frozen slots, Transformer pooling) | oc-sa | oc-ca (PPO on pixels, Slot Attention trained

@@ -398,7 +398,7 @@ def save_checkpoint(path: str, model: nn.Module, meta: dict | None = None) -> No
     """Atomic write (minizero.common): a killed run never leaves half a checkpoint."""
     name = "slate" if isinstance(model, SLATE) else "dinosaur"
     state, meta = model.state_dict(), dict(meta or {})
-    if isinstance(model.backbone if name == "dinosaur" else None, ViTBackbone):  # the ViT stays in its own file
+    if name == "dinosaur" and isinstance(model.backbone, ViTBackbone):  # the ViT stays in its own file
         state = {k: v for k, v in state.items() if not k.startswith("backbone.")}
         meta["backbone_sha256"] = file_sha256(model.cfg.backbone_weights)
     blob = {"format": CHECKPOINT_FORMAT, "model": name, "config": asdict(model.cfg),
