@@ -22,9 +22,8 @@ replaces it (train.py's rules); every setting is checked before any work.
 OC-SA and OC-CA (Stanic et al. 2023, "Learning to generalize with object-centric agents in the open world survival
 game Crafter", `--method oc-sa | oc-ca`) read the env's pixels instead: their Slot Attention over a CNN is trained
 online with the policy (not pretrained, not frozen; here by the PPO loss alone, no reconstruction term), and the
-slots are pooled by
-self-attention with a CLS token (OC-SA, the Transformer encoder above) or by cross-attention from one learned query
-(OC-CA):
+slots are pooled by self-attention with a CLS token (OC-SA, the Transformer encoder above) or by cross-attention
+from one learned query (OC-CA):
 
     s_t = SlotAttention(CNN(o_t) + positions)                       (Locatello et al. 2020; K learned starting slots)
     OC-SA: h = TransformerEncoder([cls; W s^1_t; ...; W s^K_t])[0]    OC-CA: h = MultiHeadAttention(q, W s_t, W s_t)
