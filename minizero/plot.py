@@ -41,7 +41,8 @@ METHOD_ORDER = ["objectzero", "ez-v2", "dreamerv3", "roca", "ocrl", "oc-ca", "oc
 # The legend's name of each method folder (--labels overrides; a folder not listed is named by itself).
 METHOD_LABELS = {"objectzero": "ObjectZero (SLATE slots)", "ez-v2": "EZ-V2 (pixels)", "ocrl": "PPO, OCRL (SLATE slots)",
                  "objectzero-state": "ObjectZero (simulator states)", "objectzero-oracle": "ObjectZero (ground-truth slots)",
-                 "ocrl-oracle": "PPO, OCRL (ground-truth slots)"}
+                 "ocrl-oracle": "PPO, OCRL (ground-truth slots)", "roca": "ROCA (SLATE slots)",
+                 "oc-sa": "OC-SA (pixels, online slots)", "oc-ca": "OC-CA (pixels, online slots)"}
 METRICS = {"success_rate": "success rate", "mean_return": "return"}
 # The uniform random policy, measured by `python benchmarks/bench_envs.py` (benchmarks/RESULTS.md): ObjectReaching
 # over 1000 episodes (its return is its success: reward 1 for the target, 0 otherwise), the others on the 30 evaluation
