@@ -71,12 +71,12 @@ import torch.nn as nn
 
 from minizero.common import (ABOVE_0, AT_LEAST_0, AT_LEAST_1, SHARE, SHARED_RANGES, Range, StartError,
                              atomic_write, atomic_write_text, check_device, check_ranges, check_resume_config, check_run_dir,
-                             configure_cpu, pick_device, prepare_run_dir, signal_of, signals_held, stop_like_ctrl_c)
+                             configure_cpu, pick_device, prepare_run_dir, run_command, signals_held)
 from minizero.selfplay import (ORACLE_OBJECTS, check_slots_checkpoint, check_slots_image_size, evaluation_episodes,
                                make_envs, oracle_slots)
 # the same slots and CSV format as ObjectZero's runs
 from minizero.config import SHIPPED_SLOTS
-from minizero.slots import DEFAULT_SLOTS
+from minizero.slots import DEFAULT_SLOTS, SlotAttention
 from minizero.train import write_csv
 
 try:
@@ -293,8 +293,6 @@ class OnlineSlots(nn.Module):
 
     def __init__(self, image_size: int, num_slots: int, slot_dim: int):
         super().__init__()
-        from minizero.slots import SlotAttention
-
         d = slot_dim
         self.cnn = nn.Sequential(nn.Conv2d(3, d, 5, 2, 2), nn.ReLU(), nn.Conv2d(d, d, 5, 2, 2), nn.ReLU(),
                                  nn.Conv2d(d, d, 3, 1, 1))
@@ -590,9 +588,6 @@ def main(argv: list[str] | None = None) -> dict | None:
     for one stopped by a signal, after saving a checkpoint that --resume continues."""
     import tyro
 
-    # As in train.py: `kill` stops the run as Ctrl-C does, and a background job (SIGINT ignored) gets Ctrl-C back.
-    signal.signal(signal.SIGINT, stop_like_ctrl_c)
-    signal.signal(signal.SIGTERM, stop_like_ctrl_c)
     cfg = tyro.cli(Config, args=sys.argv[1:] if argv is None else argv)
     if cfg.grid:
         print("\n".join(grid_commands(cfg)))
@@ -603,20 +598,7 @@ def main(argv: list[str] | None = None) -> dict | None:
         except ValueError as e:
             raise SystemExit(f"error: {e}")
         return
-    try:
-        cfg = validate(cfg)
-    except ValueError as e:
-        raise SystemExit(f"error: {e}")
-    try:
-        result = train(cfg)
-    except StartError as e:
-        raise SystemExit(f"error: {e}")
-    except KeyboardInterrupt as e:  # before PPO began learning: nothing to save
-        print(f"\ninterrupted ({signal.Signals(signal_of(e)).name}); nothing was saved", file=sys.stderr)
-        raise SystemExit(128 + signal_of(e))
-    if result["interrupted"]:
-        raise SystemExit(128 + result["interrupted"])
-    return result
+    return run_command(lambda: validate(cfg), train)
 
 
 if __name__ == "__main__":

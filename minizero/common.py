@@ -273,3 +273,28 @@ def signals_held():
 def stop_if_signalled(caught: list[int]):
     if caught:
         raise Interrupted(caught[0])
+
+
+def run_command(configure, run) -> dict:
+    """The command-line edges every runner shares (train.py, baselines.py, roca.py). `kill` (SIGTERM) saves a
+    checkpoint and exits as Ctrl-C does, and a job started in the background (`nohup ... &`), which inherits an
+    ignored SIGINT, gets Ctrl-C's meaning back. configure() -> cfg (a ValueError is a refused setting), run(cfg) ->
+    result with `interrupted`. Exit status: 1 with one `error:` line for a refused setting or a StartError (nothing
+    changed on disk), 128 + the signal's number (130 SIGINT, 143 SIGTERM) for a run stopped by a signal after saving,
+    or before it began (nothing saved); the result of a finished run is returned."""
+    signal.signal(signal.SIGINT, stop_like_ctrl_c)
+    signal.signal(signal.SIGTERM, stop_like_ctrl_c)
+    try:
+        cfg = configure()
+    except ValueError as e:
+        raise SystemExit(f"error: {e}")
+    try:
+        result = run(cfg)
+    except StartError as e:
+        raise SystemExit(f"error: {e}")
+    except KeyboardInterrupt as e:  # before the run began (or an evaluation-only run): nothing to save
+        print(f"\ninterrupted ({signal.Signals(signal_of(e)).name}); nothing was saved", file=sys.stderr)
+        raise SystemExit(128 + signal_of(e))
+    if result["interrupted"]:
+        raise SystemExit(128 + result["interrupted"])
+    return result

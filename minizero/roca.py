@@ -42,13 +42,12 @@ import torch.nn.functional as F
 
 from minizero.common import (ABOVE_0, AT_LEAST_1, SHARE, SHARED_RANGES, Range, StartError, atomic_torch_save,
                              check_device, check_ranges, check_resume_config, check_run_dir, configure_cpu,
-                             file_sha256, pick_device, prepare_run_dir, signal_of, signals_held, stop_if_signalled,
-                             stop_like_ctrl_c)
+                             pick_device, prepare_run_dir, run_command, signal_of, signals_held, stop_if_signalled)
 from minizero.config import SHIPPED_SLOTS
 from minizero.gnn import GNN, GNNHead
-from minizero.selfplay import Observer, check_slots_checkpoint, check_slots_image_size, evaluation_episodes, make_envs
+from minizero.selfplay import Observer, evaluation_episodes, make_envs
 from minizero.supports import _log_prob_pre_tanh, gaussian_params
-from minizero.train import load_checkpoint, write_csv
+from minizero.train import check_slots, load_checkpoint, write_csv
 
 
 @dataclass
@@ -248,13 +247,9 @@ class Replay:
 def open_run(cfg: Config) -> tuple[dict | None, str]:
     """Everything that can refuse the run, before any work and with the disk as it was; then the run dir made ready.
     Returns (the checkpoint to resume from or None, the slots file's sha256)."""
-    from minizero.slots import load_checkpoint as load_slots
-
     check_run_dir(cfg)
+    sha = check_slots(cfg)  # train.py's refusals of a missing, foreign or other-size slots file
     try:
-        check_slots_checkpoint(cfg)
-        check_slots_image_size(cfg, load_slots(cfg.slots_checkpoint, env=cfg.env)[0])
-        sha = file_sha256(cfg.slots_checkpoint)
         ck = None
         if cfg.resume:
             ck = load_checkpoint(os.path.join(cfg.run_dir, "checkpoint.pt"), (FORMAT,))
@@ -418,20 +413,8 @@ def main(argv: list[str] | None = None) -> dict:
     after saving a checkpoint that --resume continues."""
     import tyro
 
-    signal.signal(signal.SIGINT, stop_like_ctrl_c)
-    signal.signal(signal.SIGTERM, stop_like_ctrl_c)
     cfg = tyro.cli(Config, args=sys.argv[1:] if argv is None else argv)
-    try:
-        cfg = validate(cfg)
-        result = train(cfg)
-    except (ValueError, StartError) as e:
-        raise SystemExit(f"error: {e}")
-    except KeyboardInterrupt as e:  # before the loop began: nothing to save
-        print(f"\ninterrupted ({signal.Signals(signal_of(e)).name}); nothing was saved", file=sys.stderr)
-        raise SystemExit(128 + signal_of(e))
-    if result["interrupted"]:
-        raise SystemExit(128 + result["interrupted"])
-    return result
+    return run_command(lambda: validate(cfg), train)
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from minizero import gnn, targets
 from minizero.common import (StartError, atomic_torch_save, atomic_write_text, check_resume_config, check_run_dir,
                              configure_cpu, file_sha256, pick_device, prepare_run_dir, signal_of, signals_held,
-                             stop_if_signalled, stop_like_ctrl_c)
+                             run_command, stop_if_signalled)
 from minizero.config import AGENTS, PRESETS, RANGES, SHIPPED_SLOTS, Config, parse_config, validate  # noqa: F401
 from minizero.selfplay import (Observer, SelfPlay, check_slots_checkpoint, check_slots_image_size, evaluate,
                                make_envs, run_search)
@@ -468,24 +468,7 @@ def main(argv: list[str] | None = None) -> dict:
     """The command line. Exit status: 0 for a finished run; 1 for one refused at the start (one `error:` line,
     nothing changed on disk; 2 for a flag value the parser cannot read); 128 + the signal's number (130 SIGINT,
     143 SIGTERM) for one stopped by a signal, after saving a checkpoint that --resume continues."""
-    # `kill` (SIGTERM) saves a checkpoint and exits, as Ctrl-C does. A job started in the background (`nohup ... &`)
-    # inherits an ignored SIGINT, so `kill -INT` is given its Ctrl-C meaning back too.
-    signal.signal(signal.SIGINT, stop_like_ctrl_c)
-    signal.signal(signal.SIGTERM, stop_like_ctrl_c)
-    try:
-        cfg = parse_config(sys.argv[1:] if argv is None else argv)
-    except ValueError as e:
-        raise SystemExit(f"error: {e}")
-    try:
-        result = train(cfg)
-    except StartError as e:
-        raise SystemExit(f"error: {e}")
-    except KeyboardInterrupt as e:  # before training began, or during --eval-only: nothing to save
-        print(f"\ninterrupted ({signal.Signals(signal_of(e)).name}); nothing was saved", file=sys.stderr)
-        raise SystemExit(128 + signal_of(e))
-    if result["interrupted"]:
-        raise SystemExit(128 + result["interrupted"])
-    return result
+    return run_command(lambda: parse_config(sys.argv[1:] if argv is None else argv), train)
 
 
 if __name__ == "__main__":
