@@ -43,12 +43,14 @@ Run (from the repo root):
     python minizero/baselines.py ... --resume    # continue a stopped run (same flags; --env-steps may grow)
     python minizero/baselines.py ... --overwrite # start afresh in a run dir that holds a run
     python minizero/baselines.py --grid          # print the grid-search command lines (with the other flags given)
-    python minizero/baselines.py --grid-table runs/grid/Shapes2D   # rank the grid runs found there
+    python minizero/baselines.py --grid-table runs/grid/Shapes2D/ocrl   # rank the grid runs found there
+    python minizero/baselines.py --method oc-sa --grid-table runs/grid/ObjectReaching/oc-sa
 
-Grid (the paper grid-searches OCRL's hyper-parameters, §6, without listing the values; this is our
-paper-like grid around OCRL's defaults, 3 x 2 x 2 x 2 x 2 = 48 runs per task and seed, see GRID):
+Grids (the paper grid-searches the baselines' hyper-parameters, §6, without listing the values; these are ours,
+see GRIDS): OCRL, around its defaults, 3 x 2 x 2 x 2 x 2 = 48 runs per task and seed:
     lr in {1e-4, 3e-4, 1e-3}, n_steps per env in {128, 512}, batch size in {32, 128},
-    ent coef in {0.0, 0.01}, clip range in {0.1, 0.2}.
+    ent coef in {0.0, 0.01}, clip range in {0.1, 0.2};
+OC-SA and OC-CA, 3 x 2 = 6 runs: lr in {1e-4, 3e-4, 1e-3}, ent coef in {0.0, 0.01}.
 """
 from __future__ import annotations
 
@@ -165,14 +167,19 @@ class Config:
     threads: int = 0
     """torch CPU threads; 0 = torch's default. 1 is faster when other jobs share the cores."""
     grid: bool = False
-    """Print the command lines of the hyper-parameter grid (GRID) for this env and seed, then exit."""
+    """Print the command lines of the method's hyper-parameter grid (GRIDS) for this env and seed, then exit."""
     grid_table: str = ""
-    """Print a markdown table of the grid runs found under this folder (e.g. runs/grid/Shapes2D), then exit."""
+    """Print a markdown table of the method's grid runs found under this folder (e.g. runs/grid/Shapes2D/ocrl),
+    then exit."""
 
 
-# Our paper-like grid around OCRL's defaults (the paper does not list its values).
+# Our paper-like grids (the paper grid-searches each baseline without listing its values): around OCRL's PPO
+# defaults for OCRL; for OC-SA and OC-CA, whose Slot Attention trains online (a run costs ~3x an OCRL run), the
+# learning rate and the entropy bonus, the rest at OCRL's defaults.
 GRID = {"lr": [1e-4, 3e-4, 1e-3], "n_steps": [128, 512], "batch_size": [32, 128], "ent_coef": [0.0, 0.01],
         "clip_range": [0.1, 0.2]}
+ONLINE_SLOTS_GRID = {"lr": [1e-4, 3e-4, 1e-3], "ent_coef": [0.0, 0.01]}
+GRIDS = {"ocrl": GRID, "oc-sa": ONLINE_SLOTS_GRID, "oc-ca": ONLINE_SLOTS_GRID}
 
 
 # Every numeric setting's range, from what it means (train.RANGES' form: the message's words for it).
@@ -526,34 +533,36 @@ def train(cfg: Config) -> dict:
 
 
 def grid_commands(cfg: Config) -> list[str]:
-    """One command line per point of GRID, each with its own run dir (runs/grid/<env>/<values>/seed<k>).
-    Every other flag that differs from its default (e.g. --slots oracle, --threads 1) is carried into each line."""
-    default, fixed = Config(), []
+    """One command line per point of the method's grid (GRIDS), each with its own run dir
+    (runs/grid/<env>/<method>/<values>/seed<k>). Every other flag that differs from its default (e.g. --slots oracle,
+    --threads 1) is carried into each line."""
+    grid, default, fixed = GRIDS[cfg.method], Config(), []
     skip = ("env", "seed", "env_steps", "run_dir", "grid", "grid_table")
     for f in fields(Config):
         value = getattr(cfg, f.name)
-        if f.name in GRID or f.name in skip or value == getattr(default, f.name):
+        if f.name in grid or f.name in skip or value == getattr(default, f.name):
             continue
         flag = f.name.replace("_", "-")
         fixed.append((f"--{flag}" if value else f"--no-{flag}") if isinstance(value, bool) else f"--{flag} {value}")
     lines = []
-    for values in itertools.product(*GRID.values()):
-        flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in zip(GRID, values))
-        name = "_".join(f"{k}{v}" for k, v in zip(GRID, values))
+    for values in itertools.product(*grid.values()):
+        flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in zip(grid, values))
+        name = "_".join(f"{k}{v}" for k, v in zip(grid, values))
         lines.append(" ".join([f"python minizero/baselines.py --env {cfg.env} --seed {cfg.seed}",
                                f"--env-steps {cfg.env_steps}", *fixed, flags,
-                               f"--run-dir runs/grid/{cfg.env}/{name}/seed{cfg.seed}"]))
+                               f"--run-dir runs/grid/{cfg.env}/{cfg.method}/{name}/seed{cfg.seed}"]))
     return lines
 
 
-def grid_table(root: str, tail: int = 3) -> str:
-    """Markdown table of the grid runs under root/<point>/seed<k>/progress.csv (or root/<point>/seed<k>.csv), one
-    row per point, best first by the return over its last `tail` evaluations (one 30-episode evaluation is noisy);
+def grid_table(root: str, method: str = "ocrl", tail: int = 3) -> str:
+    """Markdown table of the grid runs of `method` under root/<point>/seed<k>/progress.csv (or root/<point>/seed<k>.csv),
+    one row per point, best first by the return over its last `tail` evaluations (one 30-episode evaluation is noisy);
     the last evaluation's return and success beside it; each a mean over the seeds found, +- their std where
     there are several."""
     from minizero.plot import read_run  # train.py's progress.csv -> {column: array}, sorted by env_steps
 
-    pattern = re.compile("_".join(f"{k}(?P<{k}>[^_]+)" for k in GRID) + "$")
+    grid = GRIDS[method]
+    pattern = re.compile("_".join(f"{k}(?P<{k}>[^_]+)" for k in grid) + "$")
     points = {}
     for path in glob.glob(os.path.join(root, "*", "seed*", "progress.csv")) + \
             glob.glob(os.path.join(root, "*", "seed*.csv")):
@@ -561,8 +570,9 @@ def grid_table(root: str, tail: int = 3) -> str:
         if pattern.match(point):
             points.setdefault(point, []).append(read_run(path))
     if not points:
-        raise ValueError(f"no grid runs under {root!r}: expected <point>/seed<k>/progress.csv with point names like "
-                         f"the run dirs of --grid ({grid_commands(Config())[0].split('/')[-2]})")
+        example = grid_commands(Config(method=method))[0].split("/")[-2]
+        raise ValueError(f"no {method} grid runs under {root!r}: expected <point>/seed<k>/progress.csv with point "
+                         f"names like the run dirs of --method {method} --grid ({example})")
 
     def per_seed(point, key, last):  # each seed's mean over its last `last` evaluations
         return [run[key][-last:].mean() for run in points[point]]
@@ -571,8 +581,8 @@ def grid_table(root: str, tail: int = 3) -> str:
         values = per_seed(point, key, last)
         return format(np.mean(values), fmt) + (f" +- {np.std(values):.2f}" if len(values) > 1 else "")
 
-    lines = ["| " + " | ".join(GRID) + f" | seeds | env steps | return (last {tail} evals) | return (last eval) "
-             "| success (last eval) |", "|" + "---|" * (len(GRID) + 5)]
+    lines = ["| " + " | ".join(grid) + f" | seeds | env steps | return (last {tail} evals) | return (last eval) "
+             "| success (last eval) |", "|" + "---|" * (len(grid) + 5)]
     for point in sorted(points, key=lambda p: -np.mean(per_seed(p, "mean_return", tail))):
         values = pattern.match(point).groupdict().values()
         steps = min(int(run["env_steps"][-1]) for run in points[point])
@@ -589,12 +599,14 @@ def main(argv: list[str] | None = None) -> dict | None:
     import tyro
 
     cfg = tyro.cli(Config, args=sys.argv[1:] if argv is None else argv)
+    if (cfg.grid or cfg.grid_table) and cfg.method not in METHODS:
+        raise SystemExit(f"error: --method {cfg.method!r} is not known; choose one of {', '.join(METHODS)}")
     if cfg.grid:
         print("\n".join(grid_commands(cfg)))
         return
     if cfg.grid_table:
         try:
-            print(grid_table(cfg.grid_table))
+            print(grid_table(cfg.grid_table, cfg.method))
         except ValueError as e:
             raise SystemExit(f"error: {e}")
         return

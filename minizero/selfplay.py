@@ -32,7 +32,8 @@ def oracle_slots(obs: np.ndarray, seg: np.ndarray, num_objects: int) -> torch.Te
     """Ground-truth slots from the simulator: one per object id, [E, N, 11] = present, centroid (y, x),
     box (y0, y1, x0, x1) in [-1, 1], sqrt(area), mean RGB. What a perfect object encoder could give."""
     E, H, W = seg.shape
-    m = torch.as_tensor(seg)[:, None] == torch.arange(1, num_objects + 1)[None, :, None, None]  # [E, N, H, W]
+    seg = torch.tensor(seg)  # a copy: the env's arrays may be read-only
+    m = seg[:, None] == torch.arange(1, num_objects + 1)[None, :, None, None]  # [E, N, H, W]
     mf, area = m.float(), m.sum((2, 3)).float()                                                # area [E, N]
     present, denom = (area > 0).float(), area.clamp(min=1)
     ys, xs = torch.linspace(-1, 1, H), torch.linspace(-1, 1, W)
@@ -44,7 +45,7 @@ def oracle_slots(obs: np.ndarray, seg: np.ndarray, num_objects: int) -> torch.Te
 
     cy, cx = (mf.sum(3) * ys).sum(-1) / denom, (mf.sum(2) * xs).sum(-1) / denom
     (y0, y1), (x0, x1) = extent(m.any(3), ys), extent(m.any(2), xs)
-    rgb = torch.einsum("enhw,ehwc->enc", mf, torch.as_tensor(obs).float() / 255) / denom[..., None]
+    rgb = torch.einsum("enhw,ehwc->enc", mf, torch.tensor(obs).float() / 255) / denom[..., None]
     size = (area / (H * W)).sqrt()
     return torch.cat([torch.stack([present, cy, cx, y0, y1, x0, x1, size], -1), rgb], -1)
 

@@ -4,6 +4,7 @@ Ctrl-C saves a checkpoint that --resume continues; the slot pooling ignores slot
 slots; the grid parses; bad input is refused by name before any work, and a run dir holding a run is kept unless
 resumed or overwritten (train.py's rules); a signal exits 130 / 143 after saving."""
 import csv
+import itertools
 import json
 import os
 import signal
@@ -114,6 +115,14 @@ def test_grid_lines_parse_into_configs():
     cfgs = [tyro.cli(baselines.Config, args=line.split()[2:]) for line in baselines.grid_commands(cfg)]
     assert all(c.slots == "oracle" and c.threads == 1 and not c.eval_deterministic for c in cfgs)
     assert {c.lr for c in cfgs} == set(baselines.GRID["lr"])  # the grid's own values win over the caller's
+    # the online-slot methods search their own, smaller grid, in run dirs of their own
+    cfgs = {m: [tyro.cli(baselines.Config, args=line.split()[2:])
+                for line in baselines.grid_commands(baselines.Config(env="ObjectReaching", method=m))]
+            for m in ("ocrl", "oc-sa", "oc-ca")}
+    assert len(cfgs["oc-sa"]) == 6 and all(c.method == "oc-sa" for c in cfgs["oc-sa"])
+    assert {(c.lr, c.ent_coef) for c in cfgs["oc-ca"]} == set(itertools.product(*baselines.ONLINE_SLOTS_GRID.values()))
+    dirs = [{c.run_dir for c in cfgs[m]} for m in cfgs]
+    assert not (dirs[0] & dirs[1] or dirs[0] & dirs[2] or dirs[1] & dirs[2])
 
 
 def test_grid_table_ranks_points_by_their_last_evaluations(tmp_path):
@@ -134,8 +143,12 @@ def test_grid_table_ranks_points_by_their_last_evaluations(tmp_path):
     assert table[2].split(" | ")[:7] == ["| 0.001", "128", "32", "0.0", "0.2", "2", "4000"]
     assert table[2].split(" | ")[7:10] == ["+1.00 +- 1.00", "+1.50 +- 1.50", "0.00 +- 0.00 |"]  # (2, 0), (3, 0)
     assert table[3].startswith("| 0.0001 | 512 | 128 | 0.01 | 0.1 | 1 | 4000 | +0.00 | +2.00 |")
-    with pytest.raises(ValueError, match="no grid runs"):
+    with pytest.raises(ValueError, match="no ocrl grid runs"):
         baselines.grid_table(str(tmp_path / "empty"))
+    # an OC-SA grid's points name only its two values; the OCRL points above are not OC-SA's
+    write("lr0.0003_ent_coef0.01", 0, [0.5, 0.25])
+    table = baselines.grid_table(str(tmp_path), "oc-sa").splitlines()
+    assert len(table) == 3 and table[2].startswith("| 0.0003 | 0.01 | 1 | 2000 | +0.38 | +0.25 |")
 
 
 def test_bad_input_is_refused(tmp_path):
