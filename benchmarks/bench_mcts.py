@@ -10,9 +10,16 @@ tree does single-threaded), and at B >= 256 the tree costs less than the network
 
 Each time is the minimum over `repeats` searches after a warm-up (the least disturbed by other jobs).
 
+`--mctx` adds mctx's gumbel_muzero_policy (jitted on JAX's CPU backend, one XLA thread) on the same trivial
+discrete problem beside ours in part 1: the reference the search is checked against. mctx is a benchmark-only
+install (`pip install mctx`, best in a venv made with --system-site-packages, as it may pull another numpy);
+nothing in minizero or its tests needs it.
+
 Run: python benchmarks/bench_mcts.py                 (1 torch thread, both parts)
      python benchmarks/bench_mcts.py --threads 2 --no-net
+     python benchmarks/bench_mcts.py --mctx --no-net  (ours beside mctx)
 """
+import os
 
 import time
 from dataclasses import dataclass, field
@@ -47,6 +54,8 @@ class Args:
     """also run part 2 with ObjectZeroNet"""
     device: str = "auto"
     """'auto' = cuda if available, else cpu"""
+    mctx: bool = False
+    """also time mctx's gumbel_muzero_policy on part 1's discrete problem (needs `pip install mctx`)"""
 
 
 def sync(device):
@@ -85,6 +94,34 @@ def trivial_problem(B, A, action_dim, continuous, device):
     return Root(value=torch.sin(state[:, 0]), policy=policy, state=state), rec
 
 
+def mctx_seconds(B, A, n, m, repeats, threads):
+    """Minimum wall seconds of one jitted mctx.gumbel_muzero_policy call on part 1's trivial discrete problem (the
+    same state, nudges, sin value and cos reward), after the compiling call."""
+    import jax
+    import jax.numpy as jnp
+    import mctx
+    state = jax.random.normal(jax.random.PRNGKey(0), (B, 1))
+    logits = jax.random.normal(jax.random.PRNGKey(1), (B, A))
+
+    def recurrent_fn(params, rng, action, s):
+        nxt = s + 0.1 * action[:, None].astype(s.dtype)
+        out = mctx.RecurrentFnOutput(reward=jnp.cos(nxt[:, 0]), discount=jnp.full((B,), 0.99),
+                                     prior_logits=logits, value=jnp.sin(nxt[:, 0]))
+        return out, nxt
+
+    root = mctx.RootFnOutput(prior_logits=logits, value=jnp.sin(state[:, 0]), embedding=state)
+    search = jax.jit(lambda key: mctx.gumbel_muzero_policy(
+        params=(), rng_key=key, root=root, recurrent_fn=recurrent_fn, num_simulations=n,
+        max_num_considered_actions=m).action)
+    search(jax.random.PRNGKey(0)).block_until_ready()
+    best = float("inf")
+    for r in range(repeats):
+        t = time.perf_counter()
+        search(jax.random.PRNGKey(r + 1)).block_until_ready()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
 def part1(args, device):
     print(f"\nPart 1: search alone (trivial recurrent_fn), n = {args.num_simulations}, m = {args.num_considered}")
     print(f"{'B':>6} | {'discrete ms':>11} | {'root-sims/s':>11} | {'continuous ms':>13} | {'root-sims/s':>11}")
@@ -98,7 +135,12 @@ def part1(args, device):
                                                  generator=gen), args.repeats, device)
             cells.append((sec, B * args.num_simulations / sec))
         (ds, dr), (cs, cr) = cells
-        print(f"{B:>6} | {ds * 1e3:>11.1f} | {dr:>11.3g} | {cs * 1e3:>13.1f} | {cr:>11.3g}")
+        line = f"{B:>6} | {ds * 1e3:>11.1f} | {dr:>11.3g} | {cs * 1e3:>13.1f} | {cr:>11.3g}"
+        if args.mctx:
+            ms = mctx_seconds(B, args.num_actions, args.num_simulations, args.num_considered, args.repeats,
+                              args.threads)
+            line += f" | mctx discrete {ms * 1e3:.2f} ms, {B * args.num_simulations / ms:.3g} root-sims/s"
+        print(line, flush=True)
         rows.append((B, cells))
     return rows
 
@@ -154,7 +196,20 @@ def part2(args, device):
     return rows
 
 
+def check_mctx(threads):
+    """Import jax and mctx before any timing (one XLA CPU thread when ours has one), or exit naming the install."""
+    if threads == 1:  # before jax is imported
+        os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+    try:
+        import jax  # noqa: F401
+        import mctx  # noqa: F401
+    except ImportError as e:
+        raise SystemExit(f"--mctx needs jax and mctx ({e}): pip install mctx (a benchmark-only install)")
+
+
 def main(args: Args):
+    if args.mctx:
+        check_mctx(args.threads)
     device = torch.device("cuda" if args.device == "auto" and torch.cuda.is_available() else
                           ("cpu" if args.device == "auto" else args.device))
     torch.set_num_threads(args.threads)

@@ -1,5 +1,5 @@
-"""The benchmark scripts: the random-policy reference, the learner's phase split, and the reward probe's dataset,
-fit and cache."""
+"""The benchmark scripts: the random-policy reference, the learner's phase split, the search's timing (and its
+refusal when mctx, a benchmark-only install, is missing), and the reward probe's dataset, fit and cache."""
 import os
 import subprocess
 import sys
@@ -98,3 +98,15 @@ def test_cost_per_1k_reads_the_timers_between_two_rows(tmp_path):
     assert abs(c["s_per_update"] - 1200 / 625) < 1e-12
     with pytest.raises(ValueError, match="span no env steps"):
         bench_train.cost_per_1k(str(path), 1, 0)
+
+
+def test_bench_mcts_times_our_search_beside_mctx_or_names_the_missing_install():
+    out = run("bench_mcts.py", "--no-net", "--batches", "2", "--repeats", "1", "--mctx")
+    try:
+        import mctx  # noqa: F401
+    except ImportError:  # refused before any timing, naming the install
+        assert out.returncode == 1 and "pip install mctx" in out.stderr and "|" not in out.stdout
+        out = run("bench_mcts.py", "--no-net", "--batches", "2", "--repeats", "1")
+        assert out.returncode == 0 and "mctx" not in out.stdout
+    line = [row for row in out.stdout.splitlines() if row.strip().startswith("2 |")]
+    assert len(line) == 1 and float(line[0].split("|")[1]) > 0 and float(line[0].split("|")[3]) > 0
