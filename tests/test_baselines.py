@@ -120,7 +120,8 @@ def test_grid_lines_parse_into_configs():
                 for line in baselines.grid_commands(baselines.Config(env="ObjectReaching", method=m))]
             for m in ("ocrl", "oc-sa", "oc-ca")}
     assert len(cfgs["oc-sa"]) == 6 and all(c.method == "oc-sa" for c in cfgs["oc-sa"])
-    assert {(c.lr, c.ent_coef) for c in cfgs["oc-ca"]} == set(itertools.product(*baselines.ONLINE_SLOTS_GRID.values()))
+    grid = set(itertools.product(*baselines.ONLINE_SLOTS_GRID.values()))
+    assert {(c.lr, c.ent_coef) for c in cfgs["oc-ca"]} == grid
     dirs = [{c.run_dir for c in cfgs[m]} for m in cfgs]
     assert not (dirs[0] & dirs[1] or dirs[0] & dirs[2] or dirs[1] & dirs[2])
 
