@@ -557,9 +557,8 @@ def grid_commands(cfg: Config) -> list[str]:
 def grid_table(root: str, method: str = "ocrl", tail: int = 3) -> str:
     """Markdown table of the grid runs of `method` under root/<point>/seed<k>/progress.csv (or
     root/<point>/seed<k>.csv), one row per point, best first by the return over its last `tail` evaluations (one
-    30-episode evaluation is noisy);
-    the last evaluation's return and success beside it; each a mean over the seeds found, +- their std where
-    there are several."""
+    30-episode evaluation is noisy); the last evaluation's return and success beside it; each a mean over the seeds
+    found, +- their std where there are several."""
     from minizero.plot import read_run  # train.py's progress.csv -> {column: array}, sorted by env_steps
 
     grid = GRIDS[method]
