@@ -205,12 +205,16 @@ RANGES = {
 METHODS = ("ocrl", "oc-sa", "oc-ca")
 
 
+def check_method(cfg: Config) -> None:
+    if cfg.method not in METHODS:
+        raise ValueError(f"--method {cfg.method!r} is not known; choose one of {', '.join(METHODS)}")
+
+
 def validate(cfg: Config) -> Config:
     """Refuse a setting the run cannot use, naming the flag, the value and the fix; fill in the defaults that
     depend on other settings (run_dir, slots_checkpoint). Reads nothing on disk and writes nothing: the run dir and
     the files are checked when the run starts (open_run)."""
-    if cfg.method not in METHODS:
-        raise ValueError(f"--method {cfg.method!r} is not known; choose one of {', '.join(METHODS)}")
+    check_method(cfg)
     if cfg.env not in SHIPPED_SLOTS:
         raise ValueError(f"--env {cfg.env!r} is not known; choose one of {', '.join(SHIPPED_SLOTS)}")
     if cfg.method != "ocrl" and (cfg.slots != "learned" or cfg.slots_checkpoint):
@@ -599,14 +603,10 @@ def main(argv: list[str] | None = None) -> dict | None:
     import tyro
 
     cfg = tyro.cli(Config, args=sys.argv[1:] if argv is None else argv)
-    if (cfg.grid or cfg.grid_table) and cfg.method not in METHODS:
-        raise SystemExit(f"error: --method {cfg.method!r} is not known; choose one of {', '.join(METHODS)}")
-    if cfg.grid:
-        print("\n".join(grid_commands(cfg)))
-        return
-    if cfg.grid_table:
+    if cfg.grid or cfg.grid_table:
         try:
-            print(grid_table(cfg.grid_table, cfg.method))
+            check_method(cfg)
+            print("\n".join(grid_commands(cfg)) if cfg.grid else grid_table(cfg.grid_table, cfg.method))
         except ValueError as e:
             raise SystemExit(f"error: {e}")
         return

@@ -124,6 +124,8 @@ def test_grid_lines_parse_into_configs():
     assert {(c.lr, c.ent_coef) for c in cfgs["oc-ca"]} == grid
     dirs = [{c.run_dir for c in cfgs[m]} for m in cfgs]
     assert not (dirs[0] & dirs[1] or dirs[0] & dirs[2] or dirs[1] & dirs[2])
+    with pytest.raises(SystemExit, match="--method 'nope' is not known"):
+        baselines.main(["--grid", "--method", "nope"])
 
 
 def test_grid_table_ranks_points_by_their_last_evaluations(tmp_path):
