@@ -1,4 +1,4 @@
-"""The TriFinger Edu robot of Object Reaching (paper §5; envs.py builds the env around it): CausalWorld's joint
+"""The TriFinger Edu robot of Object Reaching (paper §5; reaching.py builds the env around it): CausalWorld's joint
 limits and control law, forward and inverse kinematics of the moving finger, and the URDF pybullet loads.
 
 The robot is CausalWorld's TriFinger Edu: three fingers at 0, 120 and 240 degrees around the arena, one body.

@@ -1,4 +1,4 @@
-"""Tests of minizero/envs.py: gymnasium API, seeding, task rules driven by scripted controllers, masks."""
+"""Tests of minizero/envs.py and reaching.py: gymnasium API, seeding, task rules driven by scripted controllers, masks."""
 import os
 import subprocess
 import sys
@@ -424,7 +424,7 @@ def test_collect_cli_writes_npz(tmp_path):
 
 
 def test_object_reaching_prints_nothing_to_stdout():
-    """pybullet's C code prints 'argv[0]=' on connect; envs.py silences it so logs and notebooks stay clean."""
+    """pybullet's C code prints 'argv[0]=' on connect; reaching.py silences it so logs and notebooks stay clean."""
     code = "from minizero.envs import make_env; e = make_env('ObjectReaching'); e.reset(seed=0); print('done')"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
