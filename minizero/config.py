@@ -42,7 +42,8 @@ class Config:
     """Frozen slots extractor (objectzero only); default: the env's entry in SHIPPED_SLOTS."""
     slots: str = "learned"
     """learned (the frozen extractor above) | oracle (ground-truth object slots from the simulator's masks: an
-    upper bound that checks the learner apart from the encoder; not an image-only agent) | state (ObjectReaching:
+    upper bound that checks the learner apart from the encoder; not an image-only agent) | oracle-tip (ObjectReaching:
+    oracle and one slot more, the fingertip's image pixel as a one-pixel object) | state (ObjectReaching:
     each object's simulator state, envs.ObjectReachingEnv.object_states: fingertip, joint angles and velocities,
     cube positions and colours; checks the learner where the masks' summary of the finger is too coarse)."""
     env_steps: int = 30_000
@@ -265,11 +266,11 @@ def validate(cfg: Config) -> Config:
                              "in one process)") from None
     if not cfg.run_dir:
         cfg.run_dir = os.path.join("runs", f"{cfg.env}_{cfg.agent}_s{cfg.seed}")
-    if cfg.slots not in ("learned", "oracle", "state"):
-        raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned, oracle or state")
+    if cfg.slots not in ("learned", "oracle", "oracle-tip", "state"):
+        raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned, oracle, oracle-tip or state")
     if cfg.slots != "learned" and cfg.agent != "objectzero":
         raise ValueError(f"--slots {cfg.slots} needs --agent objectzero (EZ-V2 reads pixels)")
-    if cfg.slots == "state" and cfg.env != "ObjectReaching":
+    if cfg.slots in ("state", "oracle-tip") and cfg.env != "ObjectReaching":
         raise ValueError(
             f"--slots {cfg.slots} is implemented for ObjectReaching only, not {cfg.env}; use --slots oracle")
     if cfg.agent == "objectzero" and not cfg.slots_checkpoint:

@@ -398,7 +398,8 @@ class ObjectReachingEnv(gym.Env):
         rgb, _, seg = _over(self._layer(self._fg, q), self._background(q))
         obs = _resize(rgb, self.size)
         info = {"is_success": success, "target_id": SEG_FIRST_CUBE + self._target,
-                "object_state": self.object_states()}
+                "object_state": self.object_states(),
+                "fingertip_pixel": camera_pixels(self.tip_position()[None], self.size)[0].astype(np.float32)}
         if self.segmentation:
             info["segmentation"] = _resize(seg, self.size, nearest=True)
         self._last = obs

@@ -308,9 +308,9 @@ def train(cfg: Config) -> dict:
 
     def evaluate() -> tuple[float, float]:
         eval_observer.reset()
-        key = eval_observer.info_key
         return evaluation_episodes(eval_envs, cfg.eval_episodes, lambda obs, infos: act(
-            eval_observer(obs, np.stack([i[key] for i in infos])), sample=False), restarted=eval_observer.reset)
+            eval_observer(obs, np.stack([eval_observer.aux(i) for i in infos])), sample=False),
+            restarted=eval_observer.reset)
 
     acc = {k: 0.0 for k in ("total", "value", "reward", "policy", "consistency", "n")}
     recent: list[bool] = []
@@ -334,7 +334,7 @@ def train(cfg: Config) -> dict:
 
     seeds = cfg.seed * 1000 + 100 * counters["resumes"]  # a resumed run starts fresh episodes
     first = [e.reset(seed=seeds + i) for i, e in enumerate(envs)]
-    obs, aux = np.stack([o for o, _ in first]), np.stack([info[observer.info_key] for _, info in first])
+    obs, aux = np.stack([o for o, _ in first]), np.stack([observer.aux(info) for _, info in first])
     pending, final = [None] * len(envs), [False] * len(envs)  # a transition awaiting its next state; episode over
     next_eval = (counters["env_steps"] // cfg.eval_interval + 1) * cfg.eval_interval
     next_ckpt = (counters["env_steps"] // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
@@ -353,11 +353,11 @@ def train(cfg: Config) -> dict:
                     pending[i] = None
                 if final[i]:  # x[i] was the episode's last observation
                     obs[i], info = env.reset()
-                    aux[i], final[i] = info[observer.info_key], False
+                    aux[i], final[i] = observer.aux(info), False
                     reset_ids.append(i)
                     continue
                 obs[i], r, term, trunc, info = env.step(actions[i])
-                aux[i] = info[observer.info_key]
+                aux[i] = observer.aux(info)
                 pending[i] = (x[i].cpu(), actions[i], float(r), float(term))
                 counters["env_steps"] += 1
                 if term or trunc:

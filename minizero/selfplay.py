@@ -70,20 +70,22 @@ def check_slots_image_size(cfg: Config, model) -> None:
 
 class Observer:
     """Env observations -> what the net reads: frozen slots (ObjectZero, §4.1), ground-truth slots
-    (--slots oracle from info["segmentation"]; --slots state, info["object_state"]) or raw images (EZ-V2). Callers
-    pass info[observer.info_key] beside the images. With cfg.frame_stack = n > 1 each env's last
+    (--slots oracle from info["segmentation"], oracle-tip with info["fingertip_pixel"]; --slots state,
+    info["object_state"]) or raw images (EZ-V2). Callers
+    pass observer.aux(info) beside the images. With cfg.frame_stack = n > 1 each env's last
     n observations are concatenated, oldest first, along the last axis: slots [E, K, n*D], images [E, H, W, 3n];
     a new episode starts by repeating its first observation."""
 
     def __init__(self, cfg: Config, device: torch.device):
         self.device, self.extractor, self.oracle = device, None, 0
         self.stack, self.frames, self.fresh = cfg.frame_stack, None, set()
+        self.tip = cfg.agent == "objectzero" and cfg.slots == "oracle-tip"  # ObjectReaching only (train.validate)
         self.state_dims = 14 if cfg.agent == "objectzero" and cfg.slots == "state" else 0  # numbers per object
         self.info_key = "object_state" if self.state_dims else "segmentation"
         if self.state_dims:  # ObjectReaching only (train.validate)
             self.num_slots, self.slot_dim = 5, self.state_dims * self.stack
-        elif cfg.agent == "objectzero" and cfg.slots == "oracle":
-            self.oracle = ORACLE_OBJECTS[cfg.env]
+        elif cfg.agent == "objectzero" and cfg.slots in ("oracle", "oracle-tip"):
+            self.oracle = ORACLE_OBJECTS[cfg.env] + (cfg.slots == "oracle-tip")
             self.num_slots, self.slot_dim = self.oracle, 11 * self.stack
         elif cfg.agent == "objectzero":
             from minizero.slots import SlotsExtractor
@@ -101,8 +103,20 @@ class Observer:
         else:
             self.fresh.update(indices)
 
+    def aux(self, info: dict) -> np.ndarray:
+        """What the observer reads from an env's info beside its image: info[self.info_key]; for --slots oracle-tip
+        the masks with the fingertip's pixel (info["fingertip_pixel"], column and row) as one more object, the last,
+        and the ids past the task's objects (the fixed fingers) cleared."""
+        if not self.tip:
+            return info[self.info_key]
+        seg = info["segmentation"].copy()
+        seg[seg >= self.oracle] = 0
+        col, row = np.clip(np.floor(info["fingertip_pixel"]), 0, np.array(seg.shape[::-1]) - 1).astype(int)
+        seg[row, col] = self.oracle
+        return seg
+
     def __call__(self, obs: np.ndarray, aux: np.ndarray | None = None) -> torch.Tensor:
-        """uint8 [E, H, W, 3] and info[self.info_key] per env (masks [E, H, W]; object states [E, K, 14]) ->
+        """uint8 [E, H, W, 3] and self.aux(info) per env (masks [E, H, W]; object states [E, K, 14]) ->
         slots [E, K, D] | images."""
         if self.state_dims:
             x = torch.tensor(aux[..., :self.state_dims], dtype=torch.float32, device=self.device)
@@ -176,7 +190,7 @@ class SelfPlay:
         self.observer = Observer(cfg, device)
         first = [e.reset(seed=cfg.seed * 1000 + seed_offset + i) for i, e in enumerate(self.envs)]
         self.obs = np.stack([o for o, _ in first])
-        self.aux = np.stack([info[self.observer.info_key] for _, info in first])  # read by --slots oracle | state
+        self.aux = np.stack([self.observer.aux(info) for _, info in first])  # read by --slots oracle | state
         self.episodes = [self._new_episode() for _ in self.envs]
         self.final = [None] * len(self.envs)  # (terminated, return, success) of an episode awaiting its last row
         self.returns = np.zeros(len(self.envs))
@@ -207,7 +221,7 @@ class SelfPlay:
                 finished.append((ret, success))
                 self.episodes[i], self.final[i], self.returns[i] = self._new_episode(), None, 0.0
                 self.obs[i], info = env.reset()
-                self.aux[i] = info[self.observer.info_key]
+                self.aux[i] = self.observer.aux(info)
                 reset_ids.append(i)
                 continue
             obs, r, term, trunc, info = env.step(env_action(out, i))
@@ -218,7 +232,7 @@ class SelfPlay:
             ep["policy"].append(out.action_weights[i].cpu())
             ep["candidates"].append(out.candidates[i].cpu() if out.candidates is not None else torch.zeros(0))
             ep["root_value"].append(float(out.search_value[i]))
-            self.obs[i], self.aux[i] = obs, info[self.observer.info_key]
+            self.obs[i], self.aux[i] = obs, self.observer.aux(info)
             if term or trunc:
                 self.final[i] = (bool(term), float(self.returns[i]), bool(info.get("is_success", False)))
         if reset_ids:
@@ -266,7 +280,7 @@ def evaluate(net, cfg: Config, observer: Observer, envs, gen) -> tuple[float, fl
     observer.reset()
 
     def act(obs, infos):
-        x = observer(obs, np.stack([info[observer.info_key] for info in infos]))
+        x = observer(obs, np.stack([observer.aux(info) for info in infos]))
         out = run_search(net, x, cfg, evaluation=not cfg.eval_noise, gen=gen)
         return [env_action(out, i) for i in range(len(obs))]
 

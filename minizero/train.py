@@ -330,7 +330,7 @@ def train(cfg: Config) -> dict:
     eval_observer = Observer(cfg, device)  # its own slot state, loaded once for every evaluation
     net = gnn.make_net(net_config(cfg, eval_envs[0], eval_observer)).to(device)
     obs, info = eval_envs[0].reset(seed=0)
-    obs_shape = eval_observer(obs[None], np.asarray(info[eval_observer.info_key])[None]).shape[1:]
+    obs_shape = eval_observer(obs[None], np.asarray(eval_observer.aux(info))[None]).shape[1:]
     eval_observer.reset()
     c = net.config
     replay = make_replay(cfg, c, obs_shape)

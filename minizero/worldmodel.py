@@ -86,7 +86,7 @@ def collect(cfg, observer: Observer, episodes: int, seed: int = 20_000):
     first = [env.reset(seed=seed + i) for i, env in enumerate(envs)]
     for i, env in enumerate(envs):
         env.action_space.seed(seed + i)
-    obs, aux = np.stack([o for o, _ in first]), np.stack([info[observer.info_key] for _, info in first])
+    obs, aux = np.stack([o for o, _ in first]), np.stack([observer.aux(info) for _, info in first])
     observer.reset()
     alive, lengths, Z, A = [True] * episodes, [0] * episodes, [], []
     while any(alive):
@@ -95,7 +95,7 @@ def collect(cfg, observer: Observer, episodes: int, seed: int = 20_000):
         for i, env in enumerate(envs):
             if alive[i]:
                 obs[i], _, term, trunc, info = env.step(acts[i])
-                aux[i] = info[observer.info_key]
+                aux[i] = observer.aux(info)
                 lengths[i] += 1
                 alive[i] = not (term or trunc)
         A.append(torch.as_tensor(np.stack(acts)))

@@ -464,3 +464,20 @@ def test_object_reaching_frames_record_states_whose_fingertip_lands_on_the_finge
             for m, tip in zip(data["masks"], tips) if (m == E.SEG_FINGER).any()]
     assert len(dist) > 50 and np.median(dist) < 1.0 and np.percentile(dist, 90) < 2.5
     assert tips.std(0).min() > 2.0                                                  # the tip moves over the frames
+
+
+def test_object_reaching_reports_the_fingertip_pixel_on_the_finger():
+    """info["fingertip_pixel"] (column, row) is camera_pixels of the simulator's fingertip and lands on the finger."""
+    env = E.make_env("ObjectReaching")
+    _, info = env.reset(seed=5)
+    dist = []
+    for _ in range(30):
+        u, tip = env.unwrapped, info["fingertip_pixel"]
+        np.testing.assert_allclose(tip, E.camera_pixels(u.tip_position()[None], 64)[0], atol=1e-4)
+        finger = np.argwhere(info["segmentation"] == E.SEG_FINGER)[:, ::-1]
+        if len(finger):
+            dist.append(np.hypot(*(finger - tip).T).min())
+        _, _, term, trunc, info = env.step(env.action_space.sample())
+        if term or trunc:
+            _, info = env.reset()
+    assert len(dist) > 20 and np.median(dist) < 1.0

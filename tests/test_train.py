@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 import torch
 
@@ -246,7 +247,7 @@ def test_replay_keeps_every_frame_of_an_episode(agent, slots, stack):
     seen, observe = [], play.observer
 
     class Recording:  # a copy of everything the agent is shown, taken when it is shown
-        reset, info_key = staticmethod(observe.reset), observe.info_key
+        reset, aux = staticmethod(observe.reset), staticmethod(observe.aux)
 
         def __call__(self, obs, seg=None):
             x = observe(obs, seg)
@@ -574,3 +575,25 @@ def test_a_slots_checkpoint_of_another_image_size_is_refused_before_any_work(tmp
                        "--env-steps", "30"] + TINY, capsys)
     assert "32x32" in message and "64x64" in message, message
     assert not (tmp_path / "run").exists()
+
+
+def test_oracle_tip_slots_add_the_fingertip_pixel(tmp_path):
+    """--slots oracle-tip: the oracle's five objects and a sixth, one pixel at the fingertip; ObjectReaching only."""
+    with pytest.raises(ValueError, match="--slots oracle-tip is implemented for ObjectReaching only"):
+        train.parse_config(["--env", "Shapes2D", "--slots", "oracle-tip", "--run-dir", str(tmp_path)])
+    cfg = train.parse_config(["--slots", "oracle-tip", "--frame-stack", "1", "--run-dir", str(tmp_path)])
+    plain = train.parse_config(["--slots", "oracle", "--frame-stack", "1", "--run-dir", str(tmp_path)])
+    tip, oracle = selfplay.Observer(cfg, torch.device("cpu")), selfplay.Observer(plain, torch.device("cpu"))
+    assert (tip.num_slots, tip.slot_dim) == (6, 11)
+    env = selfplay.make_envs(cfg, 1)[0]
+    obs, info = env.reset(seed=3)
+    grid = torch.linspace(-1, 1, obs.shape[0])
+    for _ in range(5):
+        seg = tip.aux(info)
+        assert set(np.unique(seg)) <= set(range(7)) and (seg == 6).sum() == 1
+        s, o = tip(obs[None], seg[None])[0], oracle(obs[None], info["segmentation"][None])[0]
+        torch.testing.assert_close(s[1:5], o[1:5])                    # the cubes are the oracle's
+        assert torch.allclose(s[0, 1:3], o[0, 1:3], atol=0.05)       # the finger loses at most its tip pixel
+        col, row = np.floor(info["fingertip_pixel"]).astype(int)
+        torch.testing.assert_close(s[5, 1:3], torch.stack([grid[row], grid[col]]))
+        obs, *_, info = env.step(env.action_space.sample())
