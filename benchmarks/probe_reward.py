@@ -8,7 +8,8 @@ A reward `GNNHead` (transition form, 128 wide) is fitted with BCE on 10 %, 30 % 
 scored on the other 1/5 by held-out AUC (0.5: no information). Inputs:
 - slate: the slots of the SLATE checkpoint `--slate`, pre-initialised from the previous frame as the agent runs it;
   "slate, 2 frames" with the previous frame's slots first (--frame-stack 2);
-- mask: ground-truth mask slots (--slots oracle);
+- mask: ground-truth mask slots (--slots oracle); "mask and fingertip" with the fingertip's pixel as one more
+  object (--slots oracle-tip), also with the previous frame's first;
 - state: the simulator's object states (--slots state: fingertip, joint angles and velocities, cube centres and
   colours), also without the joint velocities (this frame, or the previous and this one).
 --cache keeps the dataset so that inputs can be fitted one run at a time.
@@ -23,10 +24,10 @@ import time
 import numpy as np
 import torch
 
-from minizero.selfplay import ORACLE_OBJECTS, oracle_slots
+from minizero.selfplay import ORACLE_OBJECTS, oracle_slots, with_fingertip
 
-INPUTS = ("mask", "slate", "slate, 2 frames", "state", "state without velocities",
-          "state without velocities, 2 frames")
+INPUTS = ("mask", "mask and fingertip", "mask and fingertip, 2 frames", "slate", "slate, 2 frames", "state",
+          "state without velocities", "state without velocities, 2 frames")
 SHIPPED_SLATE = "data/slots/ObjectReaching_slate.pt"
 
 
@@ -41,7 +42,8 @@ def auc(pos: torch.Tensor, neg: torch.Tensor) -> float:
 
 def reward_dataset(layouts: int, seed: int = 0, slate: str = SHIPPED_SLATE) -> dict:
     """The probe's data: per layout one state after a random prefix that touched nothing and each kind of input
-    [layouts, objects or slots, D]: "mask" (--slots oracle, D 11), "slate" (the slots of the SLATE checkpoint `slate`,
+    [layouts, objects or slots, D]: "mask" (--slots oracle, D 11), "mask and fingertip" (--slots oracle-tip; also
+    2 frames), "slate" (the slots of the SLATE checkpoint `slate`,
     pre-initialised from the previous frame; "slate, 2 frames" with the previous frame's slots first), "state"
     (--slots state, D 14) and the state without its joint velocities (this frame, or the previous and this one).
     Per candidate action (24 per layout): the action [n, 3], whether it touches the target ("label") and its
@@ -53,20 +55,24 @@ def reward_dataset(layouts: int, seed: int = 0, slate: str = SHIPPED_SLATE) -> d
     torch.manual_seed(seed)  # the SLATE slots' initial sample
     out, n = {k: [] for k in INPUTS + ("action", "label", "layout")}, 0
 
-    def frame():  # one render: the image, the object states and the mask slots
+    def frame():  # one render: the image, the object states and the mask slots (and with the fingertip)
         obs, info = env._observe(False)
-        mask = oracle_slots(obs[None], info["segmentation"][None], ORACLE_OBJECTS["ObjectReaching"])[0]
-        return obs, torch.as_tensor(info["object_state"]), mask
+        k, seg = ORACLE_OBJECTS["ObjectReaching"], info["segmentation"]
+        mask = oracle_slots(obs[None], seg[None], k)[0]
+        tip = oracle_slots(obs[None], with_fingertip(seg, info["fingertip_pixel"], k + 1)[None], k + 1)[0]
+        return obs, torch.as_tensor(info["object_state"]), mask, tip
 
     while n < layouts:
         env.reset(seed=seed * 100_000 + n)
         if any(env._simulate(rng.uniform(-1, 1, 3))[2] for _ in range(int(rng.integers(1, 41)))):
             continue  # touched a cube: that episode is over; draw again
-        prev_obs, prev_state, _ = frame()
+        prev_obs, prev_state, _, prev_tip = frame()
         if env._simulate(rng.uniform(-1, 1, 3))[2]:
             continue
-        obs, state, mask = frame()
+        obs, state, mask, tip = frame()
         out["mask"].append(mask)
+        out["mask and fingertip"].append(tip)
+        out["mask and fingertip, 2 frames"].append(torch.cat([prev_tip, tip], -1))
         extractor.reset()
         prev_slate = extractor.step(prev_obs[None])[0]
         out["slate"].append(extractor.step(obs[None])[0])

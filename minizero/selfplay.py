@@ -50,6 +50,16 @@ def oracle_slots(obs: np.ndarray, seg: np.ndarray, num_objects: int) -> torch.Te
     return torch.cat([torch.stack([present, cy, cx, y0, y1, x0, x1, size], -1), rgb], -1)
 
 
+def with_fingertip(seg: np.ndarray, tip: np.ndarray, tip_id: int) -> np.ndarray:
+    """Object masks [H, W] with the fingertip's pixel tip (column, row) as object tip_id, ids from tip_id on cleared:
+    --slots oracle-tip's masks, one object more than the task's (tip_id - 1) objects."""
+    seg = seg.copy()
+    seg[seg >= tip_id] = 0
+    col, row = np.clip(np.floor(tip), 0, np.array(seg.shape[::-1]) - 1).astype(int)
+    seg[row, col] = tip_id
+    return seg
+
+
 def check_slots_checkpoint(cfg: Config):
     """Refuse a --slots-checkpoint that is not there, with the commands that make or pick one."""
     if not os.path.isfile(cfg.slots_checkpoint):
@@ -109,11 +119,7 @@ class Observer:
         and the ids past the task's objects (the fixed fingers) cleared."""
         if not self.tip:
             return info[self.info_key]
-        seg = info["segmentation"].copy()
-        seg[seg >= self.oracle] = 0
-        col, row = np.clip(np.floor(info["fingertip_pixel"]), 0, np.array(seg.shape[::-1]) - 1).astype(int)
-        seg[row, col] = self.oracle
-        return seg
+        return with_fingertip(info["segmentation"], info["fingertip_pixel"], self.oracle)
 
     def __call__(self, obs: np.ndarray, aux: np.ndarray | None = None) -> torch.Tensor:
         """uint8 [E, H, W, 3] and self.aux(info) per env (masks [E, H, W]; object states [E, K, 14]) ->

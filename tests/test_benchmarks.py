@@ -31,6 +31,10 @@ def test_reward_dataset_lines_up_its_inputs_and_the_fit_learns_a_learnable_label
     n = len(d["label"])
     assert n == 6 * 24 and d["action"].shape == (n, 3) and set(d["label"].tolist()) <= {0.0, 1.0}
     assert d["mask"].shape == (6, 5, 11) and torch.isfinite(d["mask"]).all()
+    tip = d["mask and fingertip"]                                          # one object more: the fingertip's pixel
+    assert tip.shape == (6, 6, 11) and (tip[:, 5, 0] == 1).all() and torch.allclose(tip[:, 1:5], d["mask"][:, 1:5])
+    assert torch.isclose(tip[:, 5, 7], torch.tensor(1 / 64)).all()       # sqrt(area) of one pixel in 64 x 64
+    torch.testing.assert_close(d["mask and fingertip, 2 frames"][..., 11:], tip)
     assert (d["state"][:, 0, 0] == 1).all() and (d["layout"][::24] == torch.arange(6)).all()
     torch.testing.assert_close(d["state without velocities"], d["state"][..., :11])
     torch.testing.assert_close(d["state without velocities, 2 frames"][..., 11:], d["state"][..., :11])
