@@ -43,9 +43,9 @@ class Config:
     slots: str = "learned"
     """learned (the frozen extractor above) | oracle (ground-truth object slots from the simulator's masks: an
     upper bound that checks the learner apart from the encoder; not an image-only agent) | oracle-tip (ObjectReaching:
-    oracle and one slot more, the fingertip's image pixel as a one-pixel object) | state (ObjectReaching:
-    each object's simulator state, envs.ObjectReachingEnv.object_states: fingertip, joint angles and velocities,
-    cube positions and colours; checks the learner where the masks' summary of the finger is too coarse)."""
+    oracle and one slot more, the fingertip's image pixel as a one-pixel object) | state (each object's simulator
+    state: ObjectReachingEnv.object_states, fingertip, joint angles and velocities, cube positions and colours;
+    BlockLiftingEnv.object_states, grip site, gripper opening, cube pose; checks the learner apart from images)."""
     env_steps: int = 30_000
     """Total environment steps (summed over self-play envs)."""
     num_envs: int = 4
@@ -270,9 +270,11 @@ def validate(cfg: Config) -> Config:
         raise ValueError(f"--slots {cfg.slots!r} is not known; choose learned, oracle, oracle-tip or state")
     if cfg.slots != "learned" and cfg.agent != "objectzero":
         raise ValueError(f"--slots {cfg.slots} needs --agent objectzero (EZ-V2 reads pixels)")
-    if cfg.slots in ("state", "oracle-tip") and cfg.env != "ObjectReaching":
-        raise ValueError(
-            f"--slots {cfg.slots} is implemented for ObjectReaching only, not {cfg.env}; use --slots oracle")
+    if cfg.slots == "oracle-tip" and cfg.env != "ObjectReaching":
+        raise ValueError(f"--slots oracle-tip is implemented for ObjectReaching only, not {cfg.env}; use --slots oracle")
+    if cfg.slots == "state" and cfg.env not in ("ObjectReaching", "BlockLifting"):
+        raise ValueError(f"--slots state is implemented for ObjectReaching and BlockLifting, not {cfg.env}; "
+                         "use --slots oracle")
     if cfg.agent == "objectzero" and not cfg.slots_checkpoint:
         cfg.slots_checkpoint = SHIPPED_SLOTS.get(cfg.env, os.path.join("data", "slots", f"{cfg.env}_slate.pt"))
     return cfg

@@ -3,7 +3,8 @@
 All three are gymnasium envs with pixels in: observation uint8 [H, W, 3] (64x64 by default, `size=`),
 and the simulator's ground-truth object masks in info["segmentation"] (uint8 [H, W]: 0 = background,
 one id >= 1 per object, the robot counts as an object), so object discovery can be scored by FG-ARI
-(§3). info["is_success"] says whether the task is solved.
+(§3). info["is_success"] says whether the task is solved; info["object_state"] (Object Reaching, Block Lifting) holds
+each masked object's simulator state, one row per object, for the learner's state diagnostic.
 
   ObjectReaching  CausalWorld's TriFinger (pybullet): its moving finger must touch the blue cube among 3
                   distractor cubes, Box(3) joint-position targets, 125 steps. Its scene is minizero/reaching.py
@@ -141,7 +142,7 @@ class BlockLiftingEnv(gym.Env):
         r, mj = self._renderer, self._mj
         r.update_scene(self._data, camera="frontview", scene_option=self._scene_option)
         obs = r.render()           # mujoco.Renderer already returns the image upright (row 0 = top)
-        info = {"is_success": bool(self._env._check_success())}
+        info = {"is_success": bool(self._env._check_success()), "object_state": self.object_states()}
         if self.segmentation:
             r.enable_segmentation_rendering()
             r.update_scene(self._data, camera="frontview", scene_option=self._scene_option)
@@ -151,6 +152,23 @@ class BlockLiftingEnv(gym.Env):
             info["segmentation"] = self._seg_lut[geom + 1]
         self._last = obs
         return obs, info
+
+    def object_states(self) -> np.ndarray:
+        """Ground-truth state per object, float32 [2, 14], the robot first, then the cube (the masks' id order):
+        [is robot, is cube, position x, y, z (gripper's grip site | cube centre, in dm from the table's top centre),
+        linear velocity (m/s), then the robot's two gripper finger joints (cm) | the cube's orientation quaternion
+        (w, x, y, z), zeros after]. As ObjectReachingEnv.object_states, for train.py --slots state."""
+        env, data = self._env, self._env.sim.data
+        grip = env.robots[0].gripper["right"].important_sites["grip_site"]
+        out = np.zeros((2, 14), np.float32)
+        out[:, :2] = np.eye(2)
+        out[0, 2:5] = 10.0 * (data.get_site_xpos(grip) - env.table_offset)
+        out[0, 5:8] = data.get_site_xvelp(grip)
+        out[0, 8:10] = 100.0 * data.qpos[env.robots[0]._ref_gripper_joint_pos_indexes["right"]]
+        out[1, 2:5] = 10.0 * (data.get_body_xpos(env.cube.root_body) - env.table_offset)
+        out[1, 5:8] = data.get_body_xvelp(env.cube.root_body)
+        out[1, 8:12] = data.get_body_xquat(env.cube.root_body)
+        return out
 
     def render(self):
         return self._last
@@ -284,7 +302,7 @@ def collect_frames(name: str, num_frames: int, seed: int = 0, size: int = 64, pr
                    randomize_colors: str = "none", **env_kw) -> dict:
     """Roll a uniform random policy; frames uint8 [N, H, W, 3], masks uint8 [N, H, W], episode int32 [N]
     (frames of one episode are consecutive, from its reset observation to its last one) and, where the env gives
-    info["object_state"] (ObjectReaching), state float32 [N, objects, features]. randomize_colors:
+    info["object_state"] (ObjectReaching, BlockLifting), state float32 [N, objects, features]. randomize_colors:
     ObjectReachingEnv's, for slot-pretraining data."""
     from tqdm import tqdm
     if randomize_colors != "none":

@@ -92,8 +92,8 @@ class Observer:
         self.tip = cfg.agent == "objectzero" and cfg.slots == "oracle-tip"  # ObjectReaching only (train.validate)
         self.state_dims = 14 if cfg.agent == "objectzero" and cfg.slots == "state" else 0  # numbers per object
         self.info_key = "object_state" if self.state_dims else "segmentation"
-        if self.state_dims:  # ObjectReaching only (train.validate)
-            self.num_slots, self.slot_dim = 5, self.state_dims * self.stack
+        if self.state_dims:  # ObjectReaching and BlockLifting (config.validate): one row per masked object
+            self.num_slots, self.slot_dim = ORACLE_OBJECTS[cfg.env], self.state_dims * self.stack
         elif cfg.agent == "objectzero" and cfg.slots in ("oracle", "oracle-tip"):
             self.oracle = ORACLE_OBJECTS[cfg.env] + (cfg.slots == "oracle-tip")
             self.num_slots, self.slot_dim = self.oracle, 11 * self.stack

@@ -388,6 +388,13 @@ def test_block_lifting_masks_and_scripted_lift(lift):
             if gripper == -1 and np.abs(delta).max() < 0.005:
                 break
     assert info["is_success"] and reward > 0.9
+    s = info["object_state"]                                    # --slots state: the lifted cube, held in the gripper
+    np.testing.assert_allclose(s[0, 2:5], 10 * (sim.data.site_xpos[grip] - u._env.table_offset), atol=1e-5)
+    np.testing.assert_allclose(s[1, 2:5], 10 * (sim.data.body_xpos[u._env.cube_body_id] - u._env.table_offset),
+                               atol=1e-5)
+    assert s[1, 4] > 0.5 and np.abs(s[0, 2:5] - s[1, 2:5]).max() < 0.3  # 5 cm up, the grip within 3 cm of its centre
+    assert s.shape == (2, 14) and (s[:, :2] == np.eye(2)).all() and np.isclose(np.linalg.norm(s[1, 8:12]), 1)
+    assert 0 < s[0, 8] < 4 and -4 < s[0, 9] < 0                 # the closed fingers' joints (cm), on a 4 cm cube
 
 
 def test_block_lifting_truncates_at_horizon(lift):

@@ -191,8 +191,8 @@ def test_configure_cpu_flushes_denormals():
 
 
 def test_state_slots_are_the_env_s_object_states(tmp_path):
-    """--slots state feeds info["object_state"] to the net (ObjectReaching only) and a tiny run trains on it."""
-    with pytest.raises(ValueError, match="--slots state is implemented for ObjectReaching only"):
+    """--slots state feeds info["object_state"] to the net (ObjectReaching, BlockLifting) and a tiny run trains on it."""
+    with pytest.raises(ValueError, match="--slots state is implemented for ObjectReaching and BlockLifting, not Sha"):
         train.parse_config(["--env", "Shapes2D", "--slots", "state", "--run-dir", str(tmp_path)])
     with pytest.raises(ValueError, match="--slots state needs --agent objectzero"):
         train.parse_config(["--slots", "state", "--agent", "ez-v2", "--run-dir", str(tmp_path)])
@@ -203,6 +203,13 @@ def test_state_slots_are_the_env_s_object_states(tmp_path):
     torch.testing.assert_close(x[..., 14:], torch.as_tensor(play.aux))
     run_train(["--slots", "state", "--frame-stack", "1", "--env-steps", "40"] + TINY, tmp_path / "run")
     assert train.load_checkpoint(str(tmp_path / "run" / "checkpoint.pt"))["net_config"]["slot_dim"] == 14
+    lift = train.parse_config(["--env", "BlockLifting", "--slots", "state", "--run-dir", str(tmp_path / "lift")])
+    observer = selfplay.Observer(lift, torch.device("cpu"))
+    env = selfplay.make_envs(lift, 1)[0]
+    _, info = env.reset(seed=0)
+    x = observer(np.zeros((1, 64, 64, 3), np.uint8), observer.aux(info)[None])
+    assert x.shape == (1, 2, 14 * lift.frame_stack) and torch.equal(x[0, :, -14:], torch.as_tensor(info["object_state"]))
+    env.close()
 
 
 def test_stacked_frames_dynamics_predicts_only_the_newest_frame(tmp_path):
