@@ -81,15 +81,14 @@ def check_slots_image_size(cfg: Config, model) -> None:
 class Observer:
     """Env observations -> what the net reads: frozen slots (ObjectZero, §4.1), ground-truth slots
     (--slots oracle from info["segmentation"], oracle-tip with info["fingertip_pixel"]; --slots state,
-    info["object_state"]) or raw images (EZ-V2). Callers
-    pass observer.aux(info) beside the images. With cfg.frame_stack = n > 1 each env's last
-    n observations are concatenated, oldest first, along the last axis: slots [E, K, n*D], images [E, H, W, 3n];
-    a new episode starts by repeating its first observation."""
+    info["object_state"]) or raw images (EZ-V2). Callers pass observer.aux(info) beside the images.
+    With cfg.frame_stack = n > 1 each env's last n observations are concatenated, oldest first, along the last
+    axis: slots [E, K, n*D], images [E, H, W, 3n]; a new episode starts by repeating its first observation."""
 
     def __init__(self, cfg: Config, device: torch.device):
         self.device, self.extractor, self.oracle = device, None, 0
         self.stack, self.frames, self.fresh = cfg.frame_stack, None, set()
-        self.tip = cfg.agent == "objectzero" and cfg.slots == "oracle-tip"  # ObjectReaching only (train.validate)
+        self.tip = cfg.agent == "objectzero" and cfg.slots == "oracle-tip"  # ObjectReaching only (config.validate)
         self.state_dims = 14 if cfg.agent == "objectzero" and cfg.slots == "state" else 0  # numbers per object
         self.info_key = "object_state" if self.state_dims else "segmentation"
         if self.state_dims:  # ObjectReaching and BlockLifting (config.validate): one row per masked object
@@ -196,7 +195,7 @@ class SelfPlay:
         self.observer = Observer(cfg, device)
         first = [e.reset(seed=cfg.seed * 1000 + seed_offset + i) for i, e in enumerate(self.envs)]
         self.obs = np.stack([o for o, _ in first])
-        self.aux = np.stack([self.observer.aux(info) for _, info in first])  # read by --slots oracle | state
+        self.aux = np.stack([self.observer.aux(info) for _, info in first])  # read by --slots oracle | oracle-tip | state
         self.episodes = [self._new_episode() for _ in self.envs]
         self.final = [None] * len(self.envs)  # (terminated, return, success) of an episode awaiting its last row
         self.returns = np.zeros(len(self.envs))
