@@ -1,4 +1,4 @@
-"""baselines.py (OCRL's PPO on frozen slots; OC-SA / OC-CA's PPO on pixels with Slot Attention trained online): a
+"""baselines.py and ppo_slots.py (OCRL's PPO on frozen slots; OC-SA / OC-CA's PPO on pixels with Slot Attention trained online): a
 tiny run per env and method finishes and writes train.py's CSV; `kill` or
 Ctrl-C saves a checkpoint that --resume continues; the slot pooling ignores slot order; the env wrapper hands out
 slots; the grid parses; bad input is refused by name before any work, and a run dir holding a run is kept unless
@@ -18,7 +18,7 @@ from conftest import disk_state, interrupt_when, refused_by, small_slots_checkpo
 
 pytest.importorskip("stable_baselines3")
 
-from minizero import baselines, slots  # noqa: E402
+from minizero import baselines, ppo_slots, slots  # noqa: E402
 from minizero.envs import make_env  # noqa: E402
 from minizero.train import LOG_FIELDS  # noqa: E402
 
@@ -52,9 +52,9 @@ def test_tiny_run_writes_the_train_csv(env, tmp_path, slots_ckpt):
 
 @pytest.mark.parametrize("pool", ["cls", "query"])   # OCRL and OC-SA's Transformer; OC-CA's cross-attention
 def test_pooling_ignores_slot_order(pool):
-    space = baselines.gym.spaces.Box(-np.inf, np.inf, (5, 12), np.float32)
+    space = ppo_slots.gym.spaces.Box(-np.inf, np.inf, (5, 12), np.float32)
     torch.manual_seed(0)
-    pool = baselines.SlotTransformer(space, d_model=16, nhead=2, dim_feedforward=32, dropout=0.0, pool=pool).eval()
+    pool = ppo_slots.SlotTransformer(space, d_model=16, nhead=2, dim_feedforward=32, dropout=0.0, pool=pool).eval()
     x = torch.randn(3, 5, 12)  # [B, K, D]
     out = pool(x)
     assert out.shape == (3, pool.features_dim)
@@ -70,9 +70,9 @@ def test_online_slots_are_trained_by_the_policy_loss_and_resume(method, tmp_path
                                               dim_feedforward=32, slot_dim=16, run_dir=str(tmp_path)))
     kw = baselines.policy_kwargs(cfg)["features_extractor_kwargs"]
     assert kw["pool"] == ("query" if method == "oc-ca" else "cls") and kw["online"]["num_slots"] == 10
-    space = baselines.gym.spaces.Box(0, 255, (3, 64, 64), np.uint8)          # SB3 hands images channel-first
+    space = ppo_slots.gym.spaces.Box(0, 255, (3, 64, 64), np.uint8)          # SB3 hands images channel-first
     torch.manual_seed(0)
-    net = baselines.SlotTransformer(space, **kw)
+    net = ppo_slots.SlotTransformer(space, **kw)
     net(torch.rand(4, 3, 64, 64)).square().sum().backward()
     for part in (net.online.cnn, net.online.slot_attention.to_k, net.online.slot_attention.queries):
         grads = [p.grad for p in (part.parameters() if isinstance(part, torch.nn.Module) else [part])]
@@ -92,7 +92,7 @@ def test_wrapper_gives_slots_carried_through_the_episode():
     torch.manual_seed(0)
     model = slots.SLATE(slots.SlateConfig(vocab_size=16, num_slots=4, slot_dim=8, mlp_dim=16, d_model=16,
                                           num_layers=1, num_heads=2))
-    env = baselines.SlotsObservation(make_env("Shapes2D", max_steps=5), model.eval(), "cpu")
+    env = ppo_slots.SlotsObservation(make_env("Shapes2D", max_steps=5), model.eval(), "cpu")
     obs, _ = env.reset(seed=0)
     assert obs.shape == (4, 8) and obs.dtype == np.float32 and env.observation_space.contains(obs)
     np.testing.assert_array_equal(env.extractor.slots[0].numpy(), obs)  # the next step starts from these
