@@ -89,7 +89,8 @@ class PretrainArgs:
     ae_steps: int = 3000
     """DINOSAUR with backbone patch_ae: steps to pretrain the stand-in backbone first"""
     out: str = ""
-    """checkpoint path; '' = data/slots/<env>_<model>.pt (a CSV log goes next to it)"""
+    """checkpoint path; '' = data/slots/<env>_<model>.pt (a CSV log goes next to it, and <name>_best.pt: the state
+    with the highest held-out mBO so far, since a run's masks can get worse while its loss still falls)"""
     frames_path: str = ""
     """npz of frames to reuse; '' = data/frames/<env>[-<scene>][_drcubes|_drfinger|_dr]_<frames>_s<seed>.npz
     (collected if missing; <scene> is envs.SCENES')"""
@@ -273,6 +274,8 @@ def pretrain(args: PretrainArgs) -> str:
     out = args.out or os.path.join("data", "slots", f"{args.env}_{args.model}.pt")
     log_path = out.removesuffix(".pt") + ".csv"
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
+    best_path = out.removesuffix(".pt") + "_best.pt"
+    best_mbo = load_checkpoint(best_path)[1].get("val_mbo", -1.0) if args.resume and os.path.isfile(best_path) else -1.0
     start = time.time()
     gen = torch.Generator().manual_seed(args.seed + first - 1)                # a resumed run draws new batches
     batch = lambda: to_image(train_frames[torch.randint(len(train_frames), (args.batch_size,), generator=gen)]).to(device)
@@ -333,12 +336,16 @@ def pretrain(args: PretrainArgs) -> str:
                 row["val_robot_iou"] = metrics["best_iou_by_id"].get(1, "")
                 meta.update(steps=step, seconds=round(offset + elapsed), **{f"val_{k}": v for k, v in metrics.items()})
                 save_checkpoint(out, model, meta)
+                if metrics["mbo"] > best_mbo:
+                    best_mbo = metrics["mbo"]
+                    save_checkpoint(best_path, model, meta)
                 bar.set_postfix(loss=f"{row['loss']:.1f}", fg_ari=row["val_fg_ari"])
             with open(log_path, "a", newline="") as f:
                 csv.writer(f).writerow([row[k] for k in fields])
         if done:
             break
-    print(f"saved {out} after {meta['steps']} steps, {meta.get('seconds', 0)} s; held-out FG-ARI {meta.get('val_fg_ari')}")
+    print(f"saved {out} after {meta['steps']} steps, {meta.get('seconds', 0)} s; held-out FG-ARI {meta.get('val_fg_ari')}; "
+          f"best held-out mBO {best_mbo:.4f} in {best_path}")
     return out
 
 

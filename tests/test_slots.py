@@ -1,4 +1,5 @@
 """Tests for minizero/slots.py on synthetic images (coloured squares on a background with known masks)."""
+import csv
 import dataclasses
 
 import numpy as np
@@ -338,7 +339,11 @@ def test_pretrain_resume_continues_steps(tmp_path):
     assert torch.equal(cnn.dvae.encoder[0][0].weight, source.dvae.encoder[0][0].weight)
     assert torch.equal(cnn.decoder[0].qkv.weight, source.decoder[0].qkv.weight)
     assert torch.equal(cnn.cnn[0][0].weight, before)                       # new parts keep their init
-    assert [r.split(",")[0] for r in open(out.removesuffix(".pt") + ".csv").read().splitlines()] == ["step", "2", "4"]
+    rows = list(csv.DictReader(open(out.removesuffix(".pt") + ".csv")))
+    assert [r["step"] for r in rows] == ["2", "4"]
+    best = load_checkpoint(out.removesuffix(".pt") + "_best.pt")[1]         # the best held-out mBO over both runs
+    assert best["val_mbo"] == pytest.approx(max(float(r["val_mbo"]) for r in rows), abs=1e-4)
+    assert best["steps"] == int(max(rows, key=lambda r: float(r["val_mbo"]))["step"])
 
 
 def test_sequence_windows_stay_inside_one_episode():
