@@ -90,7 +90,8 @@ class PretrainArgs:
     """DINOSAUR with backbone patch_ae: steps to pretrain the stand-in backbone first"""
     out: str = ""
     """checkpoint path; '' = data/slots/<env>_<model>.pt (a CSV log goes next to it, and <name>_best.pt: the state
-    with the highest held-out mBO so far, since a run's masks can get worse while its loss still falls)"""
+    with the highest held-out mBO so far among those whose slots are not all alike, since a run's masks can get worse
+    while its loss still falls)"""
     frames_path: str = ""
     """npz of frames to reuse; '' = data/frames/<env>[-<scene>][_drcubes|_drfinger|_dr]_<frames>_s<seed>.npz
     (collected if missing; <scene> is envs.SCENES')"""
@@ -160,18 +161,21 @@ def tokens_used(model: SLATE, frames: np.ndarray, batch: int = 256) -> int:
 
 
 def discovery_metrics(model: nn.Module, frames: np.ndarray, masks: np.ndarray, batch: int = 64) -> dict:
-    """FG-ARI and mBO of the slot masks against ground-truth masks on the given frames, and per object id the mean
-    best IoU over the frames it is in ("best_iou_by_id"; id 1 is the robot, e.g. ObjectReaching's finger: FG-ARI
-    ignores the background, so a robot merged into the background slot still scores as one object)."""
+    """FG-ARI and mBO of the slot masks against ground-truth masks on the given frames, distinct slots per image, and
+    per object id the mean best IoU over the frames it is in ("best_iou_by_id"; id 1 is the robot, e.g.
+    ObjectReaching's finger: FG-ARI ignores the background, so a robot merged into the background slot still scores
+    as one object). With one distinct slot (all K masks alike) the argmax masks, and so FG-ARI and IoU, are decided
+    by rounding-level differences between identical slots, and can score well while the slots tell nothing apart."""
     was_training = model.training
     model.eval()
     device = next(model.parameters()).device
-    aris, mbos, ious = [], [], {}
+    aris, mbos, ious, distinct = [], [], {}, []
     for i in range(0, len(frames), batch):
         image = to_image(frames[i:i + batch]).to(device)
         pred = grid_masks(model.encode(image)[1], image.shape[-1]).cpu()
         true = torch.as_tensor(masks[i:i + batch])
         aris.append(fg_ari(true, pred))
+        distinct.append(distinct_slots(pred) * len(true))
         best, present = best_overlaps(true, pred)                          # mBO of this batch, and per object id
         mbos.append(float(best[present].mean()) * len(true) if present.any() else float("nan"))
         for c in range(best.shape[1]):
@@ -179,6 +183,7 @@ def discovery_metrics(model: nn.Module, frames: np.ndarray, masks: np.ndarray, b
     model.train(was_training)
     ari = torch.cat(aris)
     return {"fg_ari": float(ari[~ari.isnan()].mean()), "mbo": sum(mbos) / len(frames),
+            "distinct_slots": sum(distinct) / len(frames),
             "best_iou_by_id": {c: round(float(np.mean(v)), 4) for c, v in sorted(ious.items()) if v}}
 
 
@@ -307,7 +312,8 @@ def pretrain(args: PretrainArgs) -> str:
     from minizero.envs import SCENES
     meta = {"env": args.env, "scene": SCENES.get(args.env, ""), "args": asdict(args),
             "dataset_frames": int(len(train_frames)), "steps": 0}
-    fields = ["step", "seconds", "loss", "mse", "ce", "tau", "lr_encoder", "val_fg_ari", "val_mbo", "val_robot_iou"]
+    fields = ["step", "seconds", "loss", "mse", "ce", "tau", "lr_encoder", "val_fg_ari", "val_mbo", "val_robot_iou",
+              "val_distinct_slots"]
     if not (args.resume and os.path.isfile(log_path)):
         with open(log_path, "w", newline="") as f:
             csv.writer(f).writerow(fields)
@@ -329,14 +335,15 @@ def pretrain(args: PretrainArgs) -> str:
         if step % 50 == 0 or done or step % args.eval_every == 0:
             row = {"step": step, "seconds": round(offset + elapsed, 1), "loss": out_["loss"].item(), "mse": out_["mse"].item(),
                    "ce": float(out_.get("ce", torch.zeros(())).item()), "tau": round(tau, 4), "lr_encoder": lr_of(opt, "encoder"),
-                   "val_fg_ari": "", "val_mbo": "", "val_robot_iou": ""}
+                   "val_fg_ari": "", "val_mbo": "", "val_robot_iou": "", "val_distinct_slots": ""}
             if step % args.eval_every == 0 or done:
                 metrics = discovery_metrics(model, val_frames, val_masks)
                 row["val_fg_ari"], row["val_mbo"] = round(metrics["fg_ari"], 4), round(metrics["mbo"], 4)
                 row["val_robot_iou"] = metrics["best_iou_by_id"].get(1, "")
+                row["val_distinct_slots"] = round(metrics["distinct_slots"], 3)
                 meta.update(steps=step, seconds=round(offset + elapsed), **{f"val_{k}": v for k, v in metrics.items()})
                 save_checkpoint(out, model, meta)
-                if metrics["mbo"] > best_mbo:
+                if metrics["mbo"] > best_mbo and metrics["distinct_slots"] >= 1.5:       # not all slots alike
                     best_mbo = metrics["mbo"]
                     save_checkpoint(best_path, model, meta)
                 bar.set_postfix(loss=f"{row['loss']:.1f}", fg_ari=row["val_fg_ari"])

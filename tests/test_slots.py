@@ -339,11 +339,28 @@ def test_pretrain_resume_continues_steps(tmp_path):
     assert torch.equal(cnn.dvae.encoder[0][0].weight, source.dvae.encoder[0][0].weight)
     assert torch.equal(cnn.decoder[0].qkv.weight, source.decoder[0].qkv.weight)
     assert torch.equal(cnn.cnn[0][0].weight, before)                       # new parts keep their init
+    assert [r.split(",")[0] for r in open(out.removesuffix(".pt") + ".csv").read().splitlines()] == ["step", "2", "4"]
+
+
+def test_pretrain_keeps_the_best_state_whose_slots_differ(tmp_path, monkeypatch):
+    """<name>_best.pt holds the evaluation with the highest mBO, across a resume, skipping states whose slots are all
+    alike (one distinct slot: their argmax masks are rounding noise however well they score)."""
+    import minizero.pretrain_slots as ps
+    frames = tmp_path / "frames.npz"
+    np.savez(frames, **squares(24, size=32))
+    scripted = iter([(0.2, 3.0), (0.5, 1.0), (0.3, 3.0), (0.1, 3.0), (0.25, 2.0)])        # (mBO, distinct) at 2..10
+    monkeypatch.setattr(ps, "discovery_metrics", lambda *a, **k: dict(zip(("mbo", "distinct_slots"), next(scripted)),
+                                                                      fg_ari=0.0, best_iou_by_id={}))
+    out = str(tmp_path / "b.pt")
+    kw = dict(env="Synthetic", num_slots=4, vocab_size=16, slot_dim=16, batch_size=4, eval_every=2,
+              frames_path=str(frames), out=out, device="cpu")
+    pretrain(PretrainArgs(steps=6, **kw))
+    pretrain(PretrainArgs(steps=10, resume=out, **kw))
     rows = list(csv.DictReader(open(out.removesuffix(".pt") + ".csv")))
-    assert [r["step"] for r in rows] == ["2", "4"]
-    best = load_checkpoint(out.removesuffix(".pt") + "_best.pt")[1]         # the best held-out mBO over both runs
-    assert best["val_mbo"] == pytest.approx(max(float(r["val_mbo"]) for r in rows), abs=1e-4)
-    assert best["steps"] == int(max(rows, key=lambda r: float(r["val_mbo"]))["step"])
+    assert [(r["step"], r["val_mbo"], r["val_distinct_slots"]) for r in rows][:2] == [("2", "0.2", "3.0"), ("4", "0.5", "1.0")]
+    best = load_checkpoint(out.removesuffix(".pt") + "_best.pt")[1]
+    assert (best["steps"], best["val_mbo"]) == (6, 0.3)
+    assert load_checkpoint(out)[1]["steps"] == 10
 
 
 def test_sequence_windows_stay_inside_one_episode():
