@@ -423,19 +423,24 @@ def linear_probe(x: np.ndarray, y: np.ndarray, train: np.ndarray, ridge=(1e-4, 1
     return z @ solve(fit_rows, ridge[int(np.argmin(err))])
 
 
+def probe_points(state: np.ndarray, size: int) -> dict[str, np.ndarray]:
+    """ObjectReaching: the moving finger's tip and the target (blue) cube's centre in the image, [N, 2] pixels
+    (column, row) each, from the object states that collect_frames records."""
+    from minizero.envs import COLORS, TARGET_COLOR, camera_pixels
+    target = np.abs(state[:, 1:, 5:8] - np.asarray(COLORS[TARGET_COLOR])).sum(-1).argmin(1)  # the blue cube's row
+    points = {"fingertip": state[:, 0, 2:5], "target": state[np.arange(len(state)), 1 + target, 2:5]}  # in dm
+    return {name: camera_pixels(pos / 10.0, size) for name, pos in points.items()}
+
+
 def position_probes(extractor: SlotsExtractor, frames: np.ndarray, state: np.ndarray, episode: np.ndarray) -> dict:
     """How well a linear map of the agent's slots (carried through each episode) finds the moving finger's tip and
     the target (blue) cube in the image: mean distance in pixels on the last quarter of the episodes, fitted on the
     rest; beside each, the distance of always guessing the mean position."""
-    from minizero.envs import COLORS, TARGET_COLOR, camera_pixels
     n = len(frames)
-    target = np.abs(state[:, 1:, 5:8] - np.asarray(COLORS[TARGET_COLOR])).sum(-1).argmin(1)  # the blue cube's row
-    points = {"fingertip": state[:, 0, 2:5], "target": state[np.arange(n), 1 + target, 2:5]}  # in dm
     x = carried_slots(extractor, frames, episode).reshape(n, -1)
     train = episode < np.quantile(np.unique(episode), 0.75)
     out = {}
-    for name, pos in points.items():
-        px = camera_pixels(pos / 10.0, frames.shape[1])                          # [N, 2] (column, row)
+    for name, px in probe_points(state, frames.shape[1]).items():
         pred = linear_probe(x, px, train)
         dist = lambda p: float(np.linalg.norm(p - px[~train], axis=1).mean())
         out[f"{name}_px"], out[f"{name}_px_mean_guess"] = round(dist(pred[~train]), 3), round(dist(px[train].mean(0)), 3)

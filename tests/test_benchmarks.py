@@ -1,9 +1,11 @@
 """The benchmark scripts: the random-policy reference, the learner's phase split, the search's timing (and its
-refusal when mctx, a benchmark-only install, is missing), and the reward probe's dataset, fit and cache."""
+refusal when mctx, a benchmark-only install, is missing), the reward probe's dataset, fit and cache, and the
+position probe's readouts."""
 import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -12,6 +14,7 @@ from minizero.slots import DEFAULT_SLOTS
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 import bench_envs  # noqa: E402
+import probe_positions  # noqa: E402
 import probe_reward  # noqa: E402
 
 
@@ -114,3 +117,29 @@ def test_bench_mcts_times_our_search_beside_mctx_or_names_the_missing_install():
         assert out.returncode == 0 and "mctx" not in out.stdout
     line = [row for row in out.stdout.splitlines() if row.strip().startswith("2 |")]
     assert len(line) == 1 and float(line[0].split("|")[1]) > 0 and float(line[0].split("|")[3]) > 0
+
+
+def test_position_probe_gnn_head_finds_a_position_held_by_one_slot_in_any_order():
+    """The GNN head reads a position that one slot carries, wherever that slot sits among the others (sum over
+    slots), far better than the mean guess; and errors() measures pixels per point."""
+    rng = np.random.default_rng(0)
+    y = rng.uniform(0, 64, (1200, 4)).astype(np.float32)
+    x = rng.normal(size=(1200, 4, 16)).astype(np.float32)
+    slot = rng.integers(0, 4, 1200)
+    x[np.arange(1200), slot, :4] = (y - 32) / 16                                  # one slot holds it, flagged
+    x[np.arange(1200), slot, 4:] = 3.0
+    (_, pred), = probe_positions.fit_gnn_head(x[:1000], y[:1000], x[1000:], steps=300)[-1:]
+    tip, target = probe_positions.errors(pred, y[1000:])
+    guess = probe_positions.errors(np.repeat(y[:1000].mean(0, keepdims=True), 200, 0), y[1000:])
+    assert tip < 0.3 * guess[0] and target < 0.3 * guess[1]
+    assert probe_positions.errors(y[:2] + np.array([3, 4, 0, 0]), y[:2]) == (5.0, 0.0)
+
+
+def test_position_probe_runs_on_the_shipped_slots():
+    out = run("probe_positions.py", "--checkpoint", "data/slots/ObjectReaching_slate.pt", "--frames", "150",
+              "--heldout", "130", "--steps", "6")
+    assert out.returncode == 0, out.stderr[-2000:]
+    rows = [r for r in out.stdout.splitlines() if r.startswith("| ") and "px" not in r]
+    assert [r.split(" | ")[0] for r in rows] == ["| mean position", "| ridge over the K slots side by side",
+                                               "| GNN head, 2 updates", "| GNN head, 4 updates", "| GNN head, 6 updates"]
+    assert all(np.isfinite(float(v)) for r in rows for v in r.strip(" |").split(" | ")[1:])
