@@ -12,6 +12,7 @@ Run:
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
@@ -317,6 +318,15 @@ def pretrain(args: PretrainArgs) -> str:
     if not (args.resume and os.path.isfile(log_path)):
         with open(log_path, "w", newline="") as f:
             csv.writer(f).writerow(fields)
+    else:                                                                      # a log of an older layout: add the new columns, empty
+        with open(log_path, newline="") as f:
+            old_rows = list(csv.DictReader(f))
+        if old_rows and list(old_rows[0]) != fields:
+            text = io.StringIO()
+            writer = csv.DictWriter(text, fields, extrasaction="ignore", restval="")
+            writer.writeheader()
+            writer.writerows(old_rows)
+            atomic_write_text(text.getvalue(), log_path)
     model.train()
     bar = tqdm(range(first, args.steps + 1), desc=f"{args.model} {args.env}")
     for step in bar:

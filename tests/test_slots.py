@@ -330,8 +330,14 @@ def test_pretrain_resume_continues_steps(tmp_path):
     kw = dict(env="Synthetic", num_slots=4, vocab_size=16, slot_dim=16, batch_size=4, eval_every=2,
               frames_path=str(frames), out=out, device="cpu")
     pretrain(PretrainArgs(steps=2, **kw))
+    log = out.removesuffix(".pt") + ".csv"
+    lines = open(log).read().splitlines()                                  # a log written before a column was added
+    open(log, "w").write("\n".join(",".join(r.split(",")[:-1]) for r in lines) + "\n")
     pretrain(PretrainArgs(steps=4, resume=out, **kw))
     assert load_checkpoint(out)[1]["steps"] == 4
+    rows = list(csv.DictReader(open(log)))
+    assert [r["step"] for r in rows] == ["2", "4"] and all(None not in r for r in rows)   # rows fit the header
+    assert rows[0]["val_distinct_slots"] == "" and rows[1]["val_distinct_slots"] != ""
     source = load_checkpoint(out)[0]
     cnn = SLATE(dataclasses.replace(source.cfg, encoder="cnn"))            # warm start a 'cnn' model from it
     before = cnn.cnn[0][0].weight.clone()
