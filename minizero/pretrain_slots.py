@@ -495,8 +495,6 @@ def evaluate(args: EvaluateArgs) -> dict:
     if isinstance(model, SLATE):
         metrics["tokens_used"] = tokens_used(model, data["frames"])
     extractor = SlotsExtractor(model, args.device)
-    extractor.reset()
-    metrics["distinct_slots"] = round(distinct_slots(extractor.step(data["frames"][:256], return_masks=True)[1]), 3)
     if "state" in data:                                                        # ObjectReaching: the fingertip
         metrics.update(position_probes(extractor, data["frames"], data["state"], data["episode"]))
     for preinit in (True, False):

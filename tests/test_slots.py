@@ -306,6 +306,7 @@ def test_pretrain_and_evaluate_entry_points(tmp_path):
     metrics = evaluate(EvaluateArgs(checkpoint=out, frames_path=str(frames), episodes=2, device="cpu"))
     assert 0 <= metrics["mbo"] <= 1 and -1 <= metrics["fg_ari"] <= 1
     assert 0 <= metrics["consistency_preinit"] <= 1
+    assert 1 <= metrics["distinct_slots"] <= 4                          # of K 4, averaged over the frames
     assert (tmp_path / "ckpt_attention.png").stat().st_size > 1000
     pretrain(PretrainArgs(env="Synthetic", model="dinosaur", num_slots=4, slot_dim=16, steps=2, ae_steps=2,
                           batch_size=4, eval_every=2, frames_path=str(frames), out=str(tmp_path / "d.pt"), device="cpu",
