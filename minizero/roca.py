@@ -9,15 +9,17 @@ GNNHead, so every part is invariant / equivariant to slot order as ObjectZero's 
     L_model = |T(s, a) - s'|^2 + (R(s, a) - r)^2 + BCE(c, 1 - d)               on replayed transitions (s, a, r, d, s')
     L_V     = sum_i (V_i(s) - y)^2,   y = min_i Q_i^target(s, a~) - alpha log pi(a~|s),   a~ ~ pi(.|s)
     L_pi    = E[alpha log pi(a~|s) - min_i Q_i(s, a~)]          reparameterised through T, R and V (only pi steps)
-    L_alpha = -log alpha * (log pi(a~|s) - |A|)                 SAC's temperature, target entropy -|A|
 
 Q_i uses V_i of the twin values (SAC's clipped double estimate), Q^target their Polyak-averaged copies (tau 0.005).
 The termination output is ours: Object Reaching ends at a touch, and a model that does not know it would bootstrap
 past the episode's end. T predicts the newest frame of stacked slots, as ObjectZero's dynamics does.
 
-Defaults are SAC's (lr 3e-4, gamma 0.99, tau 0.005, target entropy -|A|) with ObjectZero's CPU settings where a
-budget is involved (5k random warm-up steps, hidden 128, two stacked frames, 4 envs) and a replay ratio of 0.25
-updates per env step (SAC: 1) so that a 30k-step run fits 2 CPU cores. The slots and their start rule are
+Defaults are the SAC settings of ROCA's authors' code (a fixed temperature alpha = 1e-3, lr 1e-4, gamma 0.95,
+tau 0.001, 1000 random warm-up steps, one update per step of 4 envs: 0.25 updates per env step) with ObjectZero's CPU
+sizes where a budget is involved (batch 64 instead of 256, hidden 128, two stacked frames). The temperature is fixed,
+not tuned toward a target entropy as in SAC: on a task whose episode ends at the first touch, a tuned temperature
+that is still large after a few thousand updates makes staying in the episode (and collecting its entropy bonus)
+worth more than the touch. The slots and their start rule are
 ObjectZero's (selfplay.Observer), the evaluation is train.py's (30 episodes, the mean action), the CSV is
 train.py's (loss_consistency = the transition loss), and a run stops, saves and resumes as train.py's does.
 
@@ -52,7 +54,8 @@ from minizero.train import check_slots, load_checkpoint, write_csv
 
 @dataclass
 class Config:
-    """ROCA: SAC with a slot world model in its critic. Defaults: SAC's, with ObjectZero's CPU budget settings."""
+    """ROCA: SAC with a slot world model in its critic. Defaults: ROCA's authors' SAC settings, ObjectZero's CPU
+    sizes."""
 
     env: str = "ObjectReaching"
     """ObjectReaching | BlockLifting (continuous actions; envs.py)."""
@@ -63,7 +66,7 @@ class Config:
     run_dir: str = ""
     """Where progress.csv and checkpoint.pt go; default runs/<env>_roca_s<seed>."""
     resume: bool = False
-    """Continue from <run_dir>/checkpoint.pt (nets, optimizers, temperature, replay, counters, RNG, CSV rows)."""
+    """Continue from <run_dir>/checkpoint.pt (nets, optimizers, replay, counters, RNG, CSV rows)."""
     overwrite: bool = False
     """Start afresh in a run_dir that holds a run, deleting its checkpoint.pt and progress.csv first."""
     slots_checkpoint: str = ""
@@ -78,16 +81,18 @@ class Config:
     """Hidden width of every GNN."""
     batch_size: int = 64
     """Replayed transitions per update."""
-    lr: float = 3e-4
-    """Adam learning rate of model, values, actor and temperature (SAC: 3e-4)."""
-    gamma: float = 0.99
+    lr: float = 1e-4
+    """Adam learning rate of model, values and actor."""
+    gamma: float = 0.95
     """Discount per env step."""
-    tau: float = 0.005
-    """Polyak rate of the target values (SAC: 0.005)."""
+    tau: float = 0.001
+    """Polyak rate of the target values."""
+    ent_coef: float = 1e-3
+    """SAC's temperature alpha, fixed: the weight of the entropy bonus in the value target and the actor's loss."""
     replay_ratio: float = 0.25
-    """Updates per env step (SAC: 1; lower for 2 CPU cores)."""
-    start_training: int = 5000
-    """Uniform random env steps before the first update (ObjectZero's warm-up)."""
+    """Updates per env step (one per step of the 4 envs)."""
+    start_training: int = 1000
+    """Uniform random env steps before the first update."""
     max_grad_norm: float = 10.0
     """Gradient-norm clip of each optimizer."""
     eval_interval: int = 5000
@@ -108,12 +113,12 @@ class Config:
 RANGES = {**SHARED_RANGES, "frame_stack": (AT_LEAST_1, "frames of slots side by side"),
           "num_envs": (AT_LEAST_1, "envs stepped together"), "hidden": (AT_LEAST_1, "the GNNs' width"),
           "batch_size": (AT_LEAST_1, "transitions per update"), "gamma": (Range(0, 1, lo_open=True), "the discount"),
-          "tau": (SHARE, "the Polyak rate"), "replay_ratio": (ABOVE_0, "updates per env step"),
-          "start_training": (Range(0), "random warm-up steps"),
+          "tau": (SHARE, "the Polyak rate"), "ent_coef": (Range(0), "the temperature"),
+          "replay_ratio": (ABOVE_0, "updates per env step"), "start_training": (Range(0), "random warm-up steps"),
           "checkpoint_interval": (AT_LEAST_1, "env steps between checkpoints")}
 RESUME_MAY_CHANGE = {"resume", "run_dir", "env_steps", "eval_episodes", "eval_interval", "checkpoint_interval",
                      "threads", "device", "overwrite"}
-FORMAT = "minizero.roca/1"
+FORMAT = "minizero.roca/2"
 
 
 def validate(cfg: Config) -> Config:
@@ -142,7 +147,6 @@ class ROCA(nn.Module):
         self.values = nn.ModuleList(GNNHead(slot_dim, hidden, 1, zero_init=False) for _ in range(2))
         self.target_values = copy.deepcopy(self.values).requires_grad_(False)
         self.actor = GNNHead(slot_dim, hidden, 2 * action_dim, zero_init=False)
-        self.log_alpha = nn.Parameter(torch.zeros(()))
 
     def next_slots(self, s, a):  # T(s, a): older frames shifted along, the newest predicted
         newest = self.transition(s, a)
@@ -173,9 +177,9 @@ def step(opt, loss, params, max_norm):
 
 def update(net: ROCA, opts: dict, batch: dict, cfg: Config) -> dict:
     """One SAC update on a batch of transitions, in SAC's order: world model and values, then the actor on the
-    updated critic, then the temperature; returns the losses."""
+    updated critic; returns the losses."""
     s, a, r, d, s2 = batch["s"], batch["a"], batch["r"], batch["d"], batch["s2"]
-    alpha = net.log_alpha.exp().detach()
+    alpha = cfg.ent_coef
     pred, r_hat, c_logit = net.model(s, a)
     frame = net.frame_dim
     l_trans = ((pred[..., -frame:] - s2[..., -frame:]) ** 2).mean()     # the newest frame: the older ones are s's
@@ -190,8 +194,6 @@ def update(net: ROCA, opts: dict, batch: dict, cfg: Config) -> dict:
     a_pi, logp_pi = net.policy(s)
     l_actor = (alpha * logp_pi - net.q(s, a_pi, net.values).min(-1).values).mean()
     step(opts["actor"], l_actor, list(net.actor.parameters()), cfg.max_grad_norm)
-    l_alpha = -(net.log_alpha * (logp_pi.detach() - net.action_dim)).mean()
-    step(opts["alpha"], l_alpha, [net.log_alpha], cfg.max_grad_norm)
     with torch.no_grad():
         for p, tp in zip(net.values.parameters(), net.target_values.parameters()):
             tp.lerp_(p, cfg.tau)
@@ -208,7 +210,7 @@ def make_optimizers(net: ROCA, cfg: Config) -> dict:
     """The actor's loss also reaches T, R and V (Q is made from them): only the actor's optimizer steps on it."""
     model = list(net.transition.parameters()) + list(net.reward.parameters())
     return {"model": torch.optim.Adam(model, cfg.lr), "value": torch.optim.Adam(net.values.parameters(), cfg.lr),
-            "actor": torch.optim.Adam(net.actor.parameters(), cfg.lr), "alpha": torch.optim.Adam([net.log_alpha], cfg.lr)}
+            "actor": torch.optim.Adam(net.actor.parameters(), cfg.lr)}
 
 
 # ----------------------------------------------------------------------------------------------

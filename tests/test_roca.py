@@ -65,6 +65,22 @@ def test_each_optimizer_moves_only_its_own_nets_and_targets_follow_by_tau():
     assert not torch.equal(values[0], next(net.values.parameters()))
 
 
+def test_the_value_target_subtracts_the_fixed_temperature_times_log_pi():
+    net, b = net_and_batch()
+    values = {}
+    for alpha in (0.0, 0.5):
+        cfg = roca.Config(ent_coef=alpha, lr=0.0)                            # lr 0: the nets stay where they are
+        torch.manual_seed(1)
+        values[alpha] = roca.update(net, roca.make_optimizers(net, cfg), b, cfg)["value"]
+        with torch.no_grad():
+            torch.manual_seed(1)                                             # the same a~ as the update drew
+            a_new, logp = net.policy(b["s"])
+            y = net.q(b["s"], a_new, net.target_values).min(-1).values - alpha * logp
+            want = sum(torch.nn.functional.mse_loss(h(b["s"])[:, 0], y) for h in net.values).item()
+        assert values[alpha] == pytest.approx(want, rel=1e-5)
+    assert values[0.0] != pytest.approx(values[0.5], rel=1e-3)              # the temperature is in the target
+
+
 def test_the_world_model_learns_transitions_rewards_and_terminations():
     net, b = net_and_batch(frames=1, n=64)
     b["s2"] = b["s"] * 0.5 + b["a"][:, None, :1]                            # a learnable next state
