@@ -57,6 +57,10 @@ SCENES = {"ObjectReaching": "causalworld"}
 # Default "lowpoly": 54 env steps/s at 64 px against 22 ("fast") and 11 ("faithful"); 2 loaded CPU cores.
 LIFT_CAMERA_EYE, LIFT_CAMERA_TARGET, LIFT_CAMERA_FOVY = (0.42, -0.12, 1.12), (-0.06, 0.0, 0.92), 42.0
 LIFT_VISUALS = ("faithful", "fast", "lowpoly")
+# BlockLiftingEnv(randomize_scene=True), slot-pretraining frames only, as the Lift dataset of ROCA's authors' code
+# varies its scene: the cube anywhere in view (theirs: +-0.25 m under the stock camera's wider view; ours sees +-0.15),
+# any yaw, the arm's joints uniform within +-0.5 rad of their rest pose, and episodes of 10 frames.
+LIFT_SCENE_RANGE, LIFT_SCENE_JOINT_NOISE, LIFT_SCENE_HORIZON = 0.15, 0.5, 9
 
 
 class BlockLiftingEnv(gym.Env):
@@ -65,7 +69,9 @@ class BlockLiftingEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(self, size: int = 64, visuals: str = "lowpoly", segmentation: bool = True, horizon: int = 125,
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, randomize_scene: bool = False):
+        """randomize_scene: the cube's placement and the arm's starting pose varied (LIFT_SCENE_*), for
+        slot-pretraining frames only."""
         if visuals not in LIFT_VISUALS:
             raise ValueError(f"visuals={visuals!r}; expected one of {LIFT_VISUALS}")
         if size < 1 or horizon < 1:
@@ -84,6 +90,10 @@ class BlockLiftingEnv(gym.Env):
             "Lift", robots="Panda", controller_configs=controller, reward_shaping=True, horizon=horizon,
             control_freq=20, hard_reset=False, has_renderer=False, has_offscreen_renderer=False,
             use_camera_obs=False, use_object_obs=False, ignore_done=False)
+        if randomize_scene:  # hard_reset=False keeps the sampler and the noise across resets
+            sampler = self._env.placement_initializer
+            sampler.x_range = sampler.y_range = [-LIFT_SCENE_RANGE, LIFT_SCENE_RANGE]
+            self._env.robots[0].initialization_noise = {"magnitude": LIFT_SCENE_JOINT_NOISE, "type": "uniform"}
         self._env.reset()
         m, self._data = self._env.sim.model._model, self._env.sim.data._data
         low, high = self._env.action_spec
@@ -299,16 +309,20 @@ def make_env(name: str, **kw) -> gym.Env:
 
 
 def collect_frames(name: str, num_frames: int, seed: int = 0, size: int = 64, progress: bool = True,
-                   randomize_colors: str = "none", **env_kw) -> dict:
+                   randomize_colors: str = "none", randomize_scene: bool = False, **env_kw) -> dict:
     """Roll a uniform random policy; frames uint8 [N, H, W, 3], masks uint8 [N, H, W], episode int32 [N]
     (frames of one episode are consecutive, from its reset observation to its last one) and, where the env gives
     info["object_state"] (ObjectReaching, BlockLifting), state float32 [N, objects, features]. randomize_colors:
-    ObjectReachingEnv's, for slot-pretraining data."""
+    ObjectReachingEnv's, randomize_scene: BlockLiftingEnv's (with its 10-frame episodes), for slot-pretraining data."""
     from tqdm import tqdm
     if randomize_colors != "none":
         if name != "ObjectReaching":
             raise ValueError(f"randomize colors is implemented for ObjectReaching only, not {name!r}; drop the flag")
         env_kw["randomize_colors"] = randomize_colors
+    if randomize_scene:
+        if name != "BlockLifting":
+            raise ValueError(f"randomize scene is implemented for BlockLifting only, not {name!r}; drop the flag")
+        env_kw.update(randomize_scene=True, horizon=LIFT_SCENE_HORIZON)
     env = make_env(name, size=size, **env_kw)
     env.action_space.seed(seed)
     out = {"frames": np.zeros((num_frames, size, size, 3), np.uint8),
@@ -350,13 +364,15 @@ def _cli(argv=None):
     collect.add_argument("--frames", type=int, required=True)
     collect.add_argument("--randomize-colors", choices=RANDOMIZE_COLORS, default="none",
                          help="ObjectReaching only: domain-randomised colours (slot-pretraining data, not for agents)")
+    collect.add_argument("--randomize-scene", action="store_true",
+                         help="BlockLifting only: varied cube placement and arm pose (slot-pretraining data)")
     show.add_argument("--steps", type=int, default=5, help="random steps before the snapshot")
     args = parser.parse_args(argv)
     if args.command == "collect":
         try:
             data = collect_frames(args.env, args.frames, seed=args.seed, size=args.size,
-                                  randomize_colors=args.randomize_colors)
-        except ValueError as e:          # --randomize-colors for an env that has none
+                                  randomize_colors=args.randomize_colors, randomize_scene=args.randomize_scene)
+        except ValueError as e:          # --randomize-colors / --randomize-scene for an env that has none
             parser.error(str(e))
         from minizero.common import atomic_savez
         atomic_savez(args.out, data)

@@ -94,12 +94,15 @@ class PretrainArgs:
     with the highest held-out mBO so far among those whose slots are not all alike, since a run's masks can get worse
     while its loss still falls)"""
     frames_path: str = ""
-    """npz of frames to reuse; '' = data/frames/<env>[-<scene>][_drcubes|_drfinger|_dr]_<frames>_s<seed>.npz
+    """npz of frames to reuse; '' = data/frames/<env>[-<scene>][_drcubes|_drfinger|_dr][_drscene]_<frames>_s<seed>.npz
     (collected if missing; <scene> is envs.SCENES')"""
     randomize_colors: Literal["none", "cubes", "cubes+finger", "all"] = "none"
     """ObjectReaching: collect the frames with domain-randomised colours: of the cubes, the cubes and the finger,
     or all (cubes, finger, floor; envs.ObjectReachingEnv), so that the blue cube (and the finger) is not the same in
     every frame"""
+    randomize_scene: bool = False
+    """BlockLifting: collect the frames with the cube placed anywhere in view and the arm started in varied poses,
+    10 frames per episode (envs.BlockLiftingEnv), so that the scene is not nearly the same in every frame"""
     eval_every: int = 1000
     """steps between held-out FG-ARI evaluations and checkpoints"""
     device: str = "auto"
@@ -111,11 +114,12 @@ class PretrainArgs:
 
 
 def load_frames(env: str, frames: int, seed: int, path: str = "", randomize_colors: str = "none",
-                need_state: bool = False) -> dict:
+                need_state: bool = False, randomize_scene: bool = False) -> dict:
     """Random-policy frames from minizero.envs (cached as npz under data/frames/, which git ignores); need_state:
     a default-path cache without the objects' states (written before they were recorded) is collected again."""
     from minizero.envs import SCENES
     tag = {"none": "", "cubes": "_drcubes", "cubes+finger": "_drfinger", "all": "_dr"}[randomize_colors]
+    tag += "_drscene" if randomize_scene else ""
     scene = f"-{SCENES[env]}" if env in SCENES else ""
     given = bool(path)
     path = path or os.path.join("data", "frames", f"{env}{scene}{tag}_{frames}_s{seed}.npz")
@@ -125,7 +129,7 @@ def load_frames(env: str, frames: int, seed: int, path: str = "", randomize_colo
             return data
     from minizero.envs import collect_frames
     print(f"collecting {frames} random-policy frames of {env} (seed {seed}) -> {path}")
-    data = collect_frames(env, frames, seed=seed, randomize_colors=randomize_colors)
+    data = collect_frames(env, frames, seed=seed, randomize_colors=randomize_colors, randomize_scene=randomize_scene)
     atomic_savez(path, data)
     return data
 
@@ -258,7 +262,8 @@ def pretrain(args: PretrainArgs) -> str:
     torch.manual_seed(args.seed)
     configure_cpu(args.threads)
     device = pick_device(args.device)
-    data = load_frames(args.env, args.frames, args.seed, args.frames_path, args.randomize_colors)
+    data = load_frames(args.env, args.frames, args.seed, args.frames_path, args.randomize_colors,
+                       randomize_scene=args.randomize_scene)
     episodes = data["episode"]
     val = episodes >= np.quantile(episodes, 0.95)                              # last 5% of episodes held out
     train_frames = torch.as_tensor(data["frames"][~val])

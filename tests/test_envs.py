@@ -404,6 +404,29 @@ def test_block_lifting_truncates_at_horizon(lift):
         assert not terminated and truncated == (t == 125)
 
 
+def test_block_lifting_randomized_scene_spreads_cube_and_arm_for_pretraining_frames(lift):
+    """randomize_scene (slot-pretraining frames only): the cube lands anywhere within +-LIFT_SCENE_RANGE (the task's
+    own placement keeps it within +-3 cm), the arm starts away from its rest pose, and episodes are 10 frames."""
+    def starts(env):
+        out = []
+        for seed in range(12):
+            _, info = env.reset(seed=seed)
+            out.append((info["object_state"][1, 2:4] / 10.0, env.unwrapped._env.robots[0]._joint_positions.copy()))
+        return np.array([c for c, _ in out]), np.array([q for _, q in out])
+    cube, joints = starts(lift)
+    data = E.collect_frames("BlockLifting", 30, seed=0, progress=False, randomize_scene=True)
+    varied = make_env("BlockLifting", randomize_scene=True)
+    try:
+        vcube, vjoints = starts(varied)
+    finally:
+        varied.close()
+    assert np.abs(cube).max() < 0.04 and np.abs(vcube).max() > 0.08 and np.abs(vcube).max() <= E.LIFT_SCENE_RANGE + 0.01
+    assert vjoints.std(0).mean() > 5 * joints.std(0).mean()
+    assert list(np.bincount(data["episode"])[:2]) == [E.LIFT_SCENE_HORIZON + 1] * 2
+    with pytest.raises(ValueError, match="BlockLifting only"):
+        E.collect_frames("Shapes2D", 5, randomize_scene=True)
+
+
 # ---------------------------------------------------------------- collector
 def test_collect_frames_layout():
     data = E.collect_frames("Shapes2D", 250, seed=0, progress=False)
