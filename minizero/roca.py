@@ -10,7 +10,7 @@ GNNHead, so every part is invariant / equivariant to slot order as ObjectZero's 
     L_V     = sum_i (V_i(s) - y)^2,   y = min_i Q_i^target(s, a~) - alpha log pi(a~|s),   a~ ~ pi(.|s)
     L_pi    = E[alpha log pi(a~|s) - min_i Q_i(s, a~)]          reparameterised through T, R and V (only pi steps)
 
-Q_i uses V_i of the twin values (SAC's clipped double estimate), Q^target their Polyak-averaged copies (tau 0.005).
+Q_i uses V_i of the twin values (SAC's clipped double estimate), Q^target their Polyak-averaged copies (tau 0.001).
 The termination output is ours: Object Reaching ends at a touch, and a model that does not know it would bootstrap
 past the episode's end. T predicts the newest frame of stacked slots, as ObjectZero's dynamics does.
 
@@ -19,9 +19,9 @@ tau 0.001, 1000 random warm-up steps, one update per step of 4 envs: 0.25 update
 sizes where a budget is involved (batch 64 instead of 256, hidden 128, two stacked frames). The temperature is fixed,
 not tuned toward a target entropy as in SAC: on a task whose episode ends at the first touch, a tuned temperature
 that is still large after a few thousand updates makes staying in the episode (and collecting its entropy bonus)
-worth more than the touch. The slots and their start rule are
-ObjectZero's (selfplay.Observer), the evaluation is train.py's (30 episodes, the mean action), the CSV is
-train.py's (loss_consistency = the transition loss), and a run stops, saves and resumes as train.py's does.
+worth more than the touch. The slots and their start rule are ObjectZero's (selfplay.Observer), the evaluation is
+train.py's (30 episodes, the mean action), the CSV is train.py's (loss_consistency = the transition loss), and a run
+stops, saves and resumes as train.py's does.
 
 Run: python minizero/roca.py --env ObjectReaching --eval-interval 5000 --seed 0
      python minizero/roca.py ... --resume          (continue a stopped run: the same flags, --env-steps may grow)
