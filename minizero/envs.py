@@ -59,7 +59,8 @@ LIFT_CAMERA_EYE, LIFT_CAMERA_TARGET, LIFT_CAMERA_FOVY = (0.42, -0.12, 1.12), (-0
 LIFT_VISUALS = ("faithful", "fast", "lowpoly")
 # BlockLiftingEnv(randomize_scene=True), slot-pretraining frames only, as the Lift dataset of ROCA's authors' code
 # varies its scene: the cube anywhere in view (theirs: +-0.25 m under the stock camera's wider view; ours sees +-0.15),
-# any yaw, the arm's joints uniform within +-0.5 rad of their rest pose, and episodes of 10 frames.
+# any yaw, the arm's joints uniform within +-0.5 rad of their rest pose; collect_frames(randomize_scene=True) also
+# cuts the episodes to 10 frames (horizon LIFT_SCENE_HORIZON), as theirs are.
 LIFT_SCENE_RANGE, LIFT_SCENE_JOINT_NOISE, LIFT_SCENE_HORIZON = 0.15, 0.5, 9
 
 
