@@ -13,7 +13,7 @@ if os.environ.get("PYTEST_XDIST_WORKER"):  # `pytest -n 2`: one torch thread per
     torch.set_num_threads(1)
 
 
-@pytest.fixture(scope="package")  # tests/ is one directory: made once per run
+@pytest.fixture(scope="session")  # made once per test run
 def slots_ckpt(tmp_path_factory):
     """get(env) -> the shipped slots checkpoint of an env, or (if none is shipped) a tiny SLATE pretrained here
     with the real pretraining command (a few seconds)."""
