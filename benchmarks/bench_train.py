@@ -3,7 +3,9 @@
 Builds the default run's nets (or any train.py flags), fills a replay with episodes of the right shapes (random
 slots, actions and search targets: an update's cost depends on the shapes, not the values), then times updates of
 train.learn_step, split into sampling, value targets (the target net on the TD bootstrap rows), reanalysis
-(a fresh search with the target net), the unroll forward of eq. 1, backward and the optimiser step.
+(a fresh search with the target net), the unroll forward of eq. 1, backward and the optimiser step. With
+--reanalysis-workers N the search runs in Ray actors one batch ahead: "sample" then includes sending the next
+batch's roots, and "reanalysis" is the learner's wait for this batch's search.
 
 `--progress CSV` instead reads a run's progress.csv and prints what each 1k env steps cost between two of its rows,
 split into learning, search, env stepping, evaluation and slot encoding (the main job's benchmark; its timers are
@@ -11,6 +13,7 @@ cumulative seconds).
 
 Run: python benchmarks/bench_train.py                        (the default run: ObjectReaching, learned slots)
      python benchmarks/bench_train.py --updates 50 --agent ez-v2    (any train.py flags)
+     python benchmarks/bench_train.py --reanalysis-workers 1        (reanalysis in a Ray actor, one batch ahead)
      python benchmarks/bench_train.py --progress runs/ObjectReaching_objectzero_s0/progress.csv --rows 1 2
 """
 
@@ -104,15 +107,23 @@ def main(argv=None):
     opt = train.make_optimizer(net, cfg)
     length = cfg.max_episode_steps or 100
     replay = filled_replay(cfg, net, obs_shape, args.episodes, length, gen)
+    batches = None                                                             # --reanalysis-workers N: Ray actors
+    if cfg.reanalysis_workers:
+        from minizero.workers import RayBatches
+        batches = RayBatches(cfg, net.config)
     for u in range(3):                                                         # warm-up: allocator, caches
-        train.learn_step(net, target_net, opt, replay, cfg, args.update_index + u, gen, device)
+        train.learn_step(net, target_net, opt, replay, cfg, args.update_index + u, gen, device, batches=batches)
     phases = train.Phases()
     t = time.perf_counter()
-    for u in range(args.updates):
-        train.learn_step(net, target_net, opt, replay, cfg, args.update_index + u, gen, device, phases=phases)
+    for u in range(3, 3 + args.updates):
+        train.learn_step(net, target_net, opt, replay, cfg, args.update_index + u, gen, device, phases=phases,
+                         batches=batches)
     per_update = (time.perf_counter() - t) / args.updates
+    if batches:
+        batches.close()
     print(f"{cfg.agent} {cfg.env}: batch {cfg.batch_size}, unroll {cfg.num_unroll}, hidden {cfg.hidden}, "
-          f"reanalyse {cfg.reanalyze_fraction:g} of the batch with {cfg.num_simulations} simulations, "
+          f"reanalyse {cfg.reanalyze_fraction:g} of the batch with {cfg.num_simulations} simulations"
+          f"{f' in {cfg.reanalysis_workers} Ray actor(s)' if cfg.reanalysis_workers else ''}, "
           f"{torch.get_num_threads()} thread(s), {device}")
     print("| phase | ms per update | share |")
     print("|---|---|---|")

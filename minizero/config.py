@@ -141,8 +141,11 @@ class Config:
     workers: int = 0
     """Self-play Ray actors beside the learner, one CPU each (workers.py; pip install -r requirements-ray.txt);
     0 = self-play and learning take turns in one process."""
+    reanalysis_workers: int = 0
+    """Reanalysis Ray actors, one CPU each (workers.py): while the learner learns one batch they re-search the
+    next, as EfficientZeroV2's batch workers do; 0 = the learner re-searches its own batch."""
     ray_address: str = ""
-    """With --workers: the Ray cluster to join (`auto`, or the head's HOST:PORT from `ray start --head`); '' = a
+    """With --workers or --reanalysis-workers: the Ray cluster to join (`auto`, or the head's HOST:PORT from `ray start --head`); '' = a
     local Ray started for the run."""
     threads: int = 1
     """torch CPU threads; 0 = torch's default. 1: small search batches gain nothing from more, and torch's
@@ -210,6 +213,7 @@ RANGES = {
        for w in ("w_reward", "w_policy", "w_value", "w_consistency", "w_entropy")},
     "checkpoint_interval": (AT_LEAST_1, "env steps between checkpoints"),
     "workers": (AT_LEAST_0, "self-play actors; 0 = none, one process"),
+    "reanalysis_workers": (AT_LEAST_0, "reanalysis actors; 0 = none, the learner re-searches"),
 }
 
 
@@ -256,14 +260,15 @@ def validate(cfg: Config) -> Config:
         raise ValueError(f"--policy-loss {cfg.policy_loss!r} is not known; choose improved or best")
     if cfg.eval_only and not cfg.resume:
         raise ValueError("--eval-only evaluates an existing checkpoint: add --resume and its --run-dir")
-    if cfg.ray_address and not cfg.workers:
-        raise ValueError(f"--ray-address {cfg.ray_address!r} joins a cluster for self-play actors: add --workers N")
-    if cfg.workers:
+    if cfg.ray_address and not (cfg.workers or cfg.reanalysis_workers):
+        raise ValueError(f"--ray-address {cfg.ray_address!r} joins a cluster for Ray actors: add --workers N or "
+                         f"--reanalysis-workers N")
+    if cfg.workers or cfg.reanalysis_workers:
         try:
             import ray  # noqa: F401
         except ImportError:
-            raise ValueError("--workers needs Ray: pip install -r requirements-ray.txt (or drop --workers to run "
-                             "in one process)") from None
+            raise ValueError("--workers and --reanalysis-workers need Ray: pip install -r requirements-ray.txt (or "
+                             "drop them to run in one process)") from None
     if not cfg.run_dir:
         cfg.run_dir = os.path.join("runs", f"{cfg.env}_{cfg.agent}_s{cfg.seed}")
     if cfg.slots not in ("learned", "oracle", "oracle-tip", "state"):

@@ -66,8 +66,30 @@ def scale_grad(x: torch.Tensor, scale: float) -> torch.Tensor:
     return x * scale + x.detach() * (1 - scale)
 
 
-def make_targets(replay: targets.Replay, idx, target_net, cfg: Config, update: int, gen, device, phases=None):
-    """Value, policy and reward targets for the unroll of every sampled row (eq. 3)."""
+def reanalysis_plan(replay: targets.Replay, idx, cfg: Config, update: int):
+    """Which samples of the batch idx are re-searched: (use_td [B], the re-searched positions [S]). Eq. 3's mask,
+    and reanalyze_fraction of the batch, stale samples (those that take the search value) first."""
+    use_td = targets.use_td_mask(update, idx, replay.size, cfg.start_mix_step, cfg.fresh_threshold)
+    order = torch.cat([(~use_td).nonzero().flatten(), use_td.nonzero().flatten()])  # stale first
+    return use_td, order[: int(cfg.reanalyze_fraction * len(idx))]
+
+
+def reanalyse(target_net, obs: torch.Tensor, cfg: Config, update: int, part: int = 0) -> dict:
+    """The reanalysis search of update `update` from the roots obs [N, ...] (part `part` of them, when workers.py
+    splits them over several actors), with Gumbel noise of its own seed: the same roots get the same search in
+    the learner or in an actor. Returns the search's value, policy target and, continuous, candidates and choice."""
+    gen = torch.Generator(device=obs.device).manual_seed(cfg.seed * 10**12 + update * 10**3 + part)
+    out = run_search(target_net, obs, cfg, evaluation=False, gen=gen)
+    return {"search_value": out.search_value.cpu(), "action_weights": out.action_weights.cpu(),
+            "candidates": None if out.candidates is None else out.candidates.cpu(),
+            "continuous_action": None if out.continuous_action is None else out.continuous_action.cpu()}
+
+
+def make_targets(replay: targets.Replay, idx, target_net, cfg: Config, update: int, device, phases=None,
+                 plan=None, searched=None):
+    """Value, policy and reward targets for the unroll of every sampled row (eq. 3). `plan` and `searched` (a
+    function returning reanalyse's dict) come from workers.RayBatches, which re-searches in an actor; without
+    them the search runs here."""
     phases = phases or no_phase  # defined with the learner step below
     D, U = replay.data, cfg.num_unroll
     end = D["episode_end"][idx]
@@ -88,20 +110,18 @@ def make_targets(replay: targets.Replay, idx, target_net, cfg: Config, update: i
     # Reanalysis: a fresh search with the target net re-makes the policy targets of reanalyze_fraction of the
     # batch (EZ's policy reanalysis, from the first update), stale samples first; eq. 3 gives the stale ones
     # (after T1, older than T2) its search value as value target too.
-    use_td = targets.use_td_mask(update, idx, replay.size, cfg.start_mix_step, cfg.fresh_threshold)
-    order = torch.cat([(~use_td).nonzero().flatten(), use_td.nonzero().flatten()])  # stale first
-    re = order[: int(cfg.reanalyze_fraction * len(idx))]
+    use_td, re = plan or reanalysis_plan(replay, idx, cfg, update)
     if len(re):
         r = rows[re]  # [S, U+1]
         with phases("reanalysis"):
-            out = run_search(target_net, D["obs"][r.flatten()].to(device), cfg, evaluation=False, gen=gen)
-        sv = out.search_value.reshape(r.shape).cpu()
+            out = searched() if searched else reanalyse(target_net, D["obs"][r.flatten()].to(device), cfg, update)
+        sv = out["search_value"].reshape(r.shape)
         absorbing = (r == end[re, None]) & terminated[re, None]  # a terminal state's value is 0
         z[re] = torch.where(use_td[re, None], z[re], torch.where(absorbing, torch.zeros_like(sv), sv))
-        policy[re] = out.action_weights.reshape(*r.shape, -1).cpu()
-        if out.candidates is not None:
-            cands[re] = out.candidates.reshape(*r.shape, *out.candidates.shape[1:]).cpu()
-            best[re] = out.continuous_action.reshape(*r.shape, -1).cpu()
+        policy[re] = out["action_weights"].reshape(*r.shape, -1)
+        if out["candidates"] is not None:
+            cands[re] = out["candidates"].reshape(*r.shape, *out["candidates"].shape[1:])
+            best[re] = out["continuous_action"].reshape(*r.shape, -1)
     return dict(rows=rows, state_mask=state_mask, policy_mask=policy_mask, value=z, policy=policy,
                 candidates=cands, best=best, reanalysed=len(re))
 
@@ -168,12 +188,17 @@ def no_phase(name: str):
 
 
 def learn_step(net, target_net, opt, replay: targets.Replay, cfg: Config, update: int, gen, device, ckpt: str = "",
-               phases=no_phase):
+               phases=no_phase, batches=None):
     """One update: sample a batch by priority, make its targets, minimise eq. 1, refresh priorities, and copy the
-    net to the target net every target_update_interval updates. Returns (total loss, per-term means, targets)."""
+    net to the target net every target_update_interval updates. Returns (total loss, per-term means, targets).
+    `batches` (workers.RayBatches) hands over a batch sampled and re-searched while the previous update learned."""
     with phases("sample"):
-        idx, weights = replay.sample(cfg.batch_size, cfg.priority_alpha, cfg.priority_beta, gen)
-    tg = make_targets(replay, idx, target_net, cfg, update, gen, device, phases)
+        if batches:
+            idx, weights, plan, searched = batches.next(replay, target_net, update, gen)
+        else:
+            idx, weights = replay.sample(cfg.batch_size, cfg.priority_alpha, cfg.priority_beta, gen)
+            plan = searched = None
+    tg = make_targets(replay, idx, target_net, cfg, update, device, phases, plan, searched)
     with phases("unroll"):
         total, means, prio = unroll_loss(net, replay, idx, weights, tg, cfg, device)
         check_finite(total, means, update, ckpt)
@@ -265,7 +290,8 @@ def saved_config(saved: dict) -> Config:
 
 # What a resumed run may set anew; every other setting must be the checkpoint's.
 RESUME_MAY_CHANGE = {"resume", "run_dir", "env_steps", "eval_only", "eval_noise", "eval_episodes", "eval_interval",
-                     "checkpoint_interval", "threads", "device", "overwrite", "workers", "ray_address"}
+                     "checkpoint_interval", "threads", "device", "overwrite", "workers",
+                     "reanalysis_workers", "ray_address"}
 
 
 def check_slots(cfg: Config) -> str:
@@ -355,6 +381,10 @@ def train(cfg: Config) -> dict:
     if play is None:
         from minizero.workers import RayPlay
         play = RayPlay(cfg, net, seed_offset)
+    batches = None  # with reanalysis workers: the next batch, re-searched in an actor while this one learns
+    if cfg.reanalysis_workers:
+        from minizero.workers import RayBatches
+        batches = RayBatches(cfg, c)
     total_updates = planned_updates(cfg)
     warmup = max(1, total_updates // 100) if cfg.optimizer == "sgd" else 0  # OZ-fork: 1% warm-up
 
@@ -418,7 +448,8 @@ def train(cfg: Config) -> dict:
                 if warmup:
                     for g in opt.param_groups:
                         g["lr"] = cfg.lr * min(1.0, (u + 1) / warmup)
-                total, means, tg = learn_step(net, target_net, opt, replay, cfg, u, gen, device, ckpt_path)
+                total, means, tg = learn_step(net, target_net, opt, replay, cfg, u, gen, device, ckpt_path,
+                                             batches=batches)
                 counters["updates"] += 1
                 acc["total"] += total.item()
                 for k in ("value", "reward", "policy", "consistency"):
@@ -447,6 +478,8 @@ def train(cfg: Config) -> dict:
             save()
     finally:
         bar.close()
+        if batches:
+            batches.close()
         play.close()
     result = {"env_steps": counters["env_steps"], "updates": counters["updates"], "success_rate": last_success,
               "csv": csv_path, "checkpoint": ckpt_path, "interrupted": interrupted}

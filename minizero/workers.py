@@ -13,6 +13,15 @@ at most one chunk ahead of it, and the replay ratio holds as in the single-proce
     python minizero/train.py --workers 8 --ray-address auto    # then the run, from the head machine
 
 `RayPlay.step` has `selfplay.SelfPlay.step`'s signature, so train.py's loop is the same with or without workers.
+
+Reanalysis (a fresh search of a quarter of each batch with the target net) is most of an update's arithmetic.
+`train.py --reanalysis-workers N` moves it into N more actors, as EfficientZeroV2's batch workers prepare batches
+ahead of its learner: while the learner learns one batch, the next is already sampled and being re-searched. That
+batch's priorities are one update older than in one process, and its search uses the target net of the moment it
+was sent (the two differ only on the update after a target refresh); the search itself is train.reanalyse's, with
+the same noise for the same roots.
+
+    python minizero/train.py --reanalysis-workers 1            # learner and self-play on one core, reanalysis on the other
 """
 from __future__ import annotations
 
@@ -64,6 +73,31 @@ def chunk_steps(cfg) -> int:
     return max(cfg.num_envs, round(10 / cfg.replay_ratio))
 
 
+def start_ray(cfg) -> bool:
+    """Join cfg.ray_address, or start a local Ray with a CPU for the learner and each actor, unless this process is
+    in one already; returns whether it started one (and so shuts it down)."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    # Ray starts its workers at niceness 15, so on a busy machine the learner (0) starves the actors; a cluster's own
+    # `ray start` reads the same variable: RAY_worker_niceness=0 ray start ...
+    os.environ.setdefault("RAY_worker_niceness", "0")
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    ray.init(address=cfg.ray_address or None, include_dashboard=False, log_to_driver=False,
+             num_cpus=None if cfg.ray_address else cfg.workers + cfg.reanalysis_workers + 1)
+    for s, handler in handlers.items():  # ray.init exits on SIGTERM; train.py saves first
+        signal.signal(s, handler)
+    return True
+
+
+def sent_config(cfg):
+    """The run's config as an actor gets it: no actors of its own, and absolute paths, since the actors may start in
+    another working directory (or machine)."""
+    return dataclasses.replace(cfg, workers=0, reanalysis_workers=0, resume=False, slots_checkpoint=os.path.abspath(
+        cfg.slots_checkpoint) if cfg.slots_checkpoint else "")
+
+
 class RayPlay:
     """SelfPlay.step over cfg.workers Ray actors: each call waits for the first actor to finish its chunk, adds its
     episodes to the replay and sends it the next chunk with the net's current weights."""
@@ -71,22 +105,10 @@ class RayPlay:
     def __init__(self, cfg, net, seed_offset: int):
         import ray
 
-        self.started_ray = not ray.is_initialized()
-        if self.started_ray:  # a local Ray of our own, or the cluster at cfg.ray_address
-            # Ray starts its workers at niceness 15, so on a busy machine the learner (0) starves the actors; a
-            # cluster's own `ray start` reads the same variable: RAY_worker_niceness=0 ray start ...
-            os.environ.setdefault("RAY_worker_niceness", "0")
-            handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-            ray.init(address=cfg.ray_address or None, include_dashboard=False, log_to_driver=False,
-                     num_cpus=None if cfg.ray_address else cfg.workers + 1)
-            for s, handler in handlers.items():  # ray.init exits on SIGTERM; train.py saves first
-                signal.signal(s, handler)
+        self.started_ray = start_ray(cfg)
         self.ray, self.chunk = ray, chunk_steps(cfg)
-        # the actors may start in another working directory (or machine): send them absolute paths
-        sent = dataclasses.replace(cfg, workers=0, resume=False, slots_checkpoint=os.path.abspath(cfg.slots_checkpoint)
-                                   if cfg.slots_checkpoint else "")
         actor = ray.remote(num_cpus=1)(Player)
-        self.actors = [actor.remote(sent, net.config.to_dict(), seed_offset + w * cfg.num_envs)
+        self.actors = [actor.remote(sent_config(cfg), net.config.to_dict(), seed_offset + w * cfg.num_envs)
                        for w in range(cfg.workers)]
         weights = self.weights(net)
         self.pending = {a.play_steps.remote(weights, self.chunk): a for a in self.actors}
@@ -106,6 +128,77 @@ class RayPlay:
             timers[k] += v
         self.pending[actor.play_steps.remote(self.weights(net), self.chunk)] = actor
         return steps, finished
+
+    def close(self):
+        for a in self.actors:
+            self.ray.kill(a)
+        if self.started_ray:
+            self.ray.shutdown()
+
+
+class Searcher:
+    """One reanalysis actor: a copy of the target net, searching the roots it is sent (train.reanalyse)."""
+
+    def __init__(self, cfg, net_config: dict):
+        self.cfg = cfg
+        configure_cpu(self.cfg.threads)
+        self.net = gnn.make_net(net_config)
+        self.net.requires_grad_(False)
+
+    def search(self, weights: dict | None, obs: torch.Tensor, update: int, part: int) -> dict | None:
+        from minizero.train import reanalyse
+
+        if weights is not None:  # sent when the target net changed
+            self.net.load_state_dict(weights)
+        return reanalyse(self.net, obs, self.cfg, update, part) if len(obs) else None
+
+
+class RayBatches:
+    """The learner's batches, each sampled one update ahead and re-searched by cfg.reanalysis_workers Ray actors
+    (the roots split between them) while the learner learns the one before."""
+
+    def __init__(self, cfg, net_config):
+        import ray
+
+        self.started_ray = start_ray(cfg)
+        self.ray, self.cfg = ray, cfg
+        actor = ray.remote(num_cpus=1)(Searcher)
+        self.actors = [actor.remote(sent_config(cfg), net_config.to_dict()) for _ in range(cfg.reanalysis_workers)]
+        self.ahead = None  # (update, idx, weights, plan, the actors' results) of the batch sent ahead
+        self.sent_version = None  # the target net's version the actors hold
+
+    def send(self, replay, target_net, update: int, learning: int, gen):
+        """Sample update `update`'s batch and send its reanalysis roots to the actors, while the learner is at update
+        `learning` (its target net refreshed after updates interval - 1, 2 interval - 1, ...)."""
+        from minizero.train import reanalysis_plan
+        from minizero.targets import unroll_rows
+
+        cfg = self.cfg
+        idx, weights = replay.sample(cfg.batch_size, cfg.priority_alpha, cfg.priority_beta, gen)
+        plan = reanalysis_plan(replay, idx, cfg, update)
+        rows, _ = unroll_rows(idx, replay.data["episode_end"][idx], cfg.num_unroll)
+        obs = replay.data["obs"][rows[plan[1]].flatten()]
+        version = learning // cfg.target_update_interval  # the target net's refreshes so far
+        sd = None
+        if version != self.sent_version:
+            sd = self.ray.put({k: v.detach().cpu() for k, v in target_net.state_dict().items()})
+            self.sent_version = version
+        parts = torch.tensor_split(obs, len(self.actors))
+        refs = [a.search.remote(sd, p, update, i) for i, (a, p) in enumerate(zip(self.actors, parts))]
+        return update, idx, weights, plan, refs
+
+    def next(self, replay, target_net, update: int, gen):
+        """Update `update`'s batch (idx, priority weights, reanalysis plan, a function that waits for its search),
+        after sending the next one's."""
+        if self.ahead is None or self.ahead[0] != update:  # the first update, or a batch sent for a step not taken
+            self.ahead = self.send(replay, target_net, update, update, gen)
+        _, idx, weights, plan, refs = self.ahead
+        self.ahead = self.send(replay, target_net, update + 1, update, gen)
+
+        def searched() -> dict:
+            outs = [o for o in self.ray.get(refs) if o is not None]  # more actors than roots: some had none
+            return {k: None if outs[0][k] is None else torch.cat([o[k] for o in outs]) for k in outs[0]}
+        return idx, weights, plan, searched
 
     def close(self):
         for a in self.actors:

@@ -288,7 +288,7 @@ def test_reanalysis_remakes_policy_targets_and_keeps_td_values_before_t1():
     while replay.size == 0:
         play.step(net, replay, gen, timers)
     idx, cpu = torch.tensor([0, 1, 2, 3]), torch.device("cpu")
-    targets_with = lambda c, update: train.make_targets(replay, idx, net, c, update, gen, cpu)
+    targets_with = lambda c, update: train.make_targets(replay, idx, net, c, update, cpu)
     stored = targets_with(dataclasses.replace(cfg, reanalyze_fraction=0.0), 0)
     before_t1 = targets_with(cfg, 0)
     assert stored["reanalysed"] == 0 and before_t1["reanalysed"] == 2
@@ -345,7 +345,7 @@ def test_best_action_policy_loss_reads_the_searched_action_and_not_the_improved_
 
     cfg, net, replay, gen = reaching_replay(policy_loss="best")
     idx, cpu = torch.tensor([0, 1, 2, 3]), torch.device("cpu")
-    tg = train.make_targets(replay, idx, net, cfg, 0, gen, cpu)
+    tg = train.make_targets(replay, idx, net, cfg, 0, cpu)
     rows = tg["rows"]
     torch.testing.assert_close(tg["best"][2:], replay.data["action"][rows[2:]])       # self-play's chosen actions
     chosen = tg["best"][:2, :, None]                                                   # reanalysed: one of its candidates
