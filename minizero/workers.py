@@ -1,27 +1,26 @@
-"""Self-play in Ray actors beside the learner, as EfficientZeroV2 lays out its workers: `train.py --workers N`.
+"""Self-play and reanalysis in Ray actors beside the learner, as EfficientZeroV2 lays out its workers:
+`train.py --workers N --reanalysis-workers N`.
 
-Each actor owns `num_envs` envs, an observer (its own frozen slots extractor) and a copy of the net, and plays a
-chunk of env steps per call with the weights it was sent. The learner keeps one call in flight per actor: when
-one returns, its finished episodes go into the replay, the learner makes the updates the replay ratio owes, and
-the actor gets its next call with the learner's current weights. Acting therefore runs while the learner learns,
-at most one chunk ahead of it, and the replay ratio holds as in the single-process loop.
-
-    pip install -r requirements-ray.txt
-    python minizero/train.py --workers 1                       # learner + one actor: both cores of a laptop
-    RAY_worker_niceness=0 ray start --head --num-cpus 2        # or a cluster: on the head machine,
-    RAY_worker_niceness=0 ray start --address HEAD_IP:6379     # on each other machine (same repo, same paths),
-    python minizero/train.py --workers 8 --ray-address auto    # then the run, from the head machine
-
+Self-play (`--workers N`, RayPlay): each actor owns `num_envs` envs, an observer (its own frozen slots extractor)
+and a copy of the net, and plays a chunk of env steps per call with the weights it was sent. The learner keeps one
+call in flight per actor: when one returns, its finished episodes go into the replay, the learner makes the updates
+the replay ratio owes, and the actor gets its next call with the learner's current weights. Acting therefore runs
+while the learner learns, at most one chunk ahead of it, and the replay ratio holds as in the single-process loop.
 `RayPlay.step` has `selfplay.SelfPlay.step`'s signature, so train.py's loop is the same with or without workers.
 
-Reanalysis (a fresh search of a quarter of each batch with the target net) is most of an update's arithmetic.
-`train.py --reanalysis-workers N` moves it into N more actors, as EfficientZeroV2's batch workers prepare batches
-ahead of its learner: while the learner learns one batch, the next is already sampled and being re-searched. That
-batch's priorities are one update older than in one process, and its search uses the target net of the moment it
-was sent (the two differ only on the update after a target refresh); the search itself is train.reanalyse's, with
-the same noise for the same roots.
+Reanalysis (`--reanalysis-workers N`, RayBatches): a fresh search of a quarter of each batch with the target net,
+most of an update's arithmetic. As EfficientZeroV2's batch workers prepare batches ahead of its learner, the next
+batch is sampled and its roots re-searched by the actors while the learner learns the current one. That batch's
+priorities are one update older than in one process, and its search uses the target net of the moment it was sent
+(the two differ only on the update after a target refresh); the search itself is train.reanalyse's, with the same
+noise for the same roots.
 
-    python minizero/train.py --reanalysis-workers 1            # learner and self-play on one core, reanalysis on the other
+    pip install -r requirements-ray.txt
+    python minizero/train.py --reanalysis-workers 1            # a laptop's second core re-searches
+    python minizero/train.py --workers 1 --reanalysis-workers 1    # self-play in an actor too (three processes)
+    RAY_worker_niceness=0 ray start --head --num-cpus 1        # or a cluster: on the head (one core left to the learner),
+    RAY_worker_niceness=0 ray start --address HEAD_IP:6379     # on each other machine (same repo, same paths),
+    python minizero/train.py --workers 4 --reanalysis-workers 4 --ray-address auto   # then the run, from the head
 """
 from __future__ import annotations
 

@@ -59,10 +59,11 @@ def test_a_run_resumed_with_two_workers_on_a_local_ray_keeps_the_replay_ratio(tm
 @pytest.mark.xdist_group("ray")
 def test_sigterm_with_workers_saves_and_says_so(tmp_path):
     """ray.init installs its own SIGTERM exit and ray.wait turns our stop exception into a plain KeyboardInterrupt;
-    a run with workers must still save, exit 143 and say how to resume."""
+    a run with both kinds of workers must still save, exit 143 and say how to resume."""
     pytest.importorskip("ray")
     cmd = [sys.executable, os.path.join(ROOT, "minizero", "train.py"), "--run-dir", str(tmp_path), "--env", "Shapes2D",
-           "--slots", "oracle", "--workers", "1", "--env-steps", "100000"] + tiny(checkpoint_interval=20)
+           "--slots", "oracle", "--workers", "1", "--reanalysis-workers", "1", "--env-steps", "100000"] + \
+        tiny(checkpoint_interval=20)
     code, err = interrupt_when(cmd, str(tmp_path / "checkpoint.pt"), signal.SIGTERM)
     assert code == 143 and "interrupted: saved" in err and "(SIGTERM)" in err, (code, err[-2000:])
     assert train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]["env_steps"] >= 20
