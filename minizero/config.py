@@ -145,8 +145,8 @@ class Config:
     """Reanalysis Ray actors, one CPU each (workers.py): while the learner learns one batch they re-search the
     next, as EfficientZeroV2's batch workers do; 0 = the learner re-searches its own batch."""
     ray_address: str = ""
-    """With --workers or --reanalysis-workers: the Ray cluster to join (`auto`, or the head's HOST:PORT from `ray start --head`); '' = a
-    local Ray started for the run."""
+    """With --workers or --reanalysis-workers: the Ray cluster to join (`auto`, or the head's HOST:PORT from
+    `ray start --head`); '' = a local Ray started for the run."""
     threads: int = 1
     """torch CPU threads; 0 = torch's default. 1: small search batches gain nothing from more, and torch's
     thread pool stalls badly when another process shares the cores (benchmarks/RESULTS.md)."""
