@@ -18,7 +18,7 @@ noise for the same roots.
     pip install -r requirements-ray.txt
     python minizero/train.py --reanalysis-workers 1            # a laptop's second core re-searches
     python minizero/train.py --workers 1 --reanalysis-workers 1    # self-play in an actor too (three processes)
-    RAY_worker_niceness=0 ray start --head --num-cpus 1        # or a cluster: on the head (one core left to the learner),
+    RAY_worker_niceness=0 ray start --head --num-cpus 1      # or a cluster: on the head (a core left for the learner),
     RAY_worker_niceness=0 ray start --address HEAD_IP:6379     # on each other machine (same repo, same paths),
     python minizero/train.py --workers 4 --reanalysis-workers 4 --ray-address auto   # then the run, from the head
 """
