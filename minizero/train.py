@@ -385,6 +385,8 @@ def train(cfg: Config) -> dict:
     if cfg.reanalysis_workers:
         from minizero.workers import RayBatches
         batches = RayBatches(cfg, c)
+    if cfg.workers or cfg.reanalysis_workers:
+        print(f"Ray actors: {cfg.workers} self-play, {cfg.reanalysis_workers} reanalysis", file=sys.stderr)
     total_updates = planned_updates(cfg)
     warmup = max(1, total_updates // 100) if cfg.optimizer == "sgd" else 0  # OZ-fork: 1% warm-up
 

@@ -97,6 +97,11 @@ def sent_config(cfg):
         cfg.slots_checkpoint) if cfg.slots_checkpoint else "")
 
 
+def put_weights(ray, net):
+    """A net's weights in Ray's object store, on the CPU, for the actors to load."""
+    return ray.put({k: v.detach().cpu() for k, v in net.state_dict().items()})
+
+
 class RayPlay:
     """SelfPlay.step over cfg.workers Ray actors: each call waits for the first actor to finish its chunk, adds its
     episodes to the replay and sends it the next chunk with the net's current weights."""
@@ -113,7 +118,7 @@ class RayPlay:
         self.pending = {a.play_steps.remote(weights, self.chunk): a for a in self.actors}
 
     def weights(self, net):
-        return self.ray.put({k: v.detach().cpu() for k, v in net.state_dict().items()})
+        return put_weights(self.ray, net)
 
     def step(self, net, replay, gen, timers) -> tuple[int, list]:
         """The next actor's chunk into the replay; returns (env steps, results) as SelfPlay.step does (gen unused:
@@ -180,7 +185,7 @@ class RayBatches:
         version = learning // cfg.target_update_interval  # the target net's refreshes so far
         sd = None
         if version != self.sent_version:
-            sd = self.ray.put({k: v.detach().cpu() for k, v in target_net.state_dict().items()})
+            sd = put_weights(self.ray, target_net)
             self.sent_version = version
         parts = torch.tensor_split(obs, len(self.actors))
         refs = [a.search.remote(sd, p, update, i) for i, (a, p) in enumerate(zip(self.actors, parts))]
@@ -189,7 +194,7 @@ class RayBatches:
     def next(self, replay, target_net, update: int, gen):
         """Update `update`'s batch (idx, priority weights, reanalysis plan, a function that waits for its search),
         after sending the next one's."""
-        if self.ahead is None or self.ahead[0] != update:  # the first update, or a batch sent for a step not taken
+        if self.ahead is None or self.ahead[0] != update:  # the first update, or a caller that skipped one
             self.ahead = self.send(replay, target_net, update, update, gen)
         _, idx, weights, plan, refs = self.ahead
         self.ahead = self.send(replay, target_net, update + 1, update, gen)

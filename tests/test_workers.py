@@ -118,9 +118,11 @@ def test_a_batch_re_searched_in_an_actor_gets_the_targets_the_learner_would_make
 def test_a_run_with_a_reanalysis_worker_keeps_the_ratio_and_resumes_with_both_kinds(tmp_path):
     pytest.importorskip("ray")
     args = ["--env", "Shapes2D", "--agent", "objectzero", "--slots", "oracle"] + TINY
-    run_train(args + ["--reanalysis-workers", "2", "--env-steps", "60"], tmp_path)  # the roots split in two
+    proc = run_train(args + ["--reanalysis-workers", "2", "--env-steps", "60"], tmp_path)  # the roots split in two
+    assert "Ray actors: 0 self-play, 2 reanalysis" in proc.stderr
     first = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]
-    run_train(args + ["--workers", "1", "--reanalysis-workers", "1", "--env-steps", "120", "--resume"], tmp_path)
+    proc = run_train(args + ["--workers", "1", "--reanalysis-workers", "1", "--env-steps", "120", "--resume"], tmp_path)
+    assert "Ray actors: 1 self-play, 1 reanalysis" in proc.stderr
     c = train.load_checkpoint(str(tmp_path / "checkpoint.pt"))["counters"]
     assert 60 <= first["env_steps"] and first["updates"] == int((first["env_steps"] - 16) * 0.5)
     assert c["updates"] == int((c["env_steps"] - 16) * 0.5) and c["resumes"] == 1
