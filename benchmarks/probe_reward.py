@@ -24,11 +24,12 @@ import time
 import numpy as np
 import torch
 
+from minizero.config import SHIPPED_SLOTS
 from minizero.selfplay import ORACLE_OBJECTS, oracle_slots, with_fingertip
 
 INPUTS = ("mask", "mask and fingertip", "mask and fingertip, 2 frames", "slate", "slate, 2 frames", "state",
           "state without velocities", "state without velocities, 2 frames")
-SHIPPED_SLATE = "data/slots/ObjectReaching_slate.pt"
+SHIPPED_SLATE = SHIPPED_SLOTS["ObjectReaching"]
 
 
 def auc(pos: torch.Tensor, neg: torch.Tensor) -> float:

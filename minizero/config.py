@@ -56,8 +56,8 @@ class Config:
     """Root actions considered: top-m (discrete) or sampled candidates (continuous) (paper: 16)."""
     hidden: int = 128
     """Hidden width of every GNN / MLP (OZ-fork: 512)."""
-    batch_size: int = 64
-    """Replay samples per update (EZ-V2: 256)."""
+    batch_size: int = 256
+    """Replay samples per update (EZ-V2 and the authors' fork: 256)."""
     num_unroll: int = 5
     """Dynamics unroll steps per sample (EZ-V2: 5)."""
     td_steps: int = 5
@@ -157,16 +157,17 @@ PRESETS = {
     # Shapes2D (discrete pushes on random layouts, one frame shows everything): Adam, a 1k warm-up, all 16
     # actions at the root, and evaluation with self-play's noise (a noise-free policy can repeat a bump forever).
     "shapes2d": dict(env="Shapes2D", frame_stack=1, optimizer="adam", start_training=1_000, num_candidates=16,
-                     eval_noise=True, env_steps=32_000, eval_interval=4_000, checkpoint_interval=4_000),
+                     batch_size=64, eval_noise=True, env_steps=32_000, eval_interval=4_000, checkpoint_interval=4_000),
     "paper": dict(num_simulations=32, num_candidates=16, hidden=512, batch_size=256, optimizer="sgd", lr=0.2,
                   replay_ratio=1.0, start_training=2_000, start_mix_step=40_000, fresh_threshold=20_000,
                   reanalyze_fraction=1.0, env_steps=100_000, eval_interval=5_000, checkpoint_interval=5_000,
                   value_max=299.0, zero_init_heads=True, wide_scale=3.0, w_consistency=2.0, frame_stack=1),
 }
 AGENTS = ("objectzero", "ez-v2")
-# The best shipped slot extractor per env (data/slots/README.md). The paper uses DINOSAUR for Block Lifting;
-# ours has not separated objects yet, so Block Lifting falls back to SLATE.
-SHIPPED_SLOTS = {"ObjectReaching": "data/slots/ObjectReaching_slate.pt",
+# The shipped slot extractor per env that the agent learns best from (data/slots/README.md): on Object Reaching the
+# K 7 SLATE, whose slots hold the fingertip's and the target's positions best. The paper uses DINOSAUR for Block
+# Lifting; ours has not separated objects yet, so Block Lifting falls back to SLATE.
+SHIPPED_SLOTS = {"ObjectReaching": "data/slots/ObjectReaching_slate_k7.pt",
                  "Shapes2D": "data/slots/Shapes2D_slate_cnn.pt", "BlockLifting": "data/slots/BlockLifting_slate.pt"}
 
 

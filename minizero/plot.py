@@ -36,10 +36,10 @@ from minizero.pretrain_slots import attention_figure  # Fig. 3/4 figure: one hel
 
 # Known names first, in the paper's legend order; anything else follows alphabetically.
 ENV_ORDER = ["ObjectReaching", "BlockLifting", "Shapes2D"]
-METHOD_ORDER = ["objectzero", "objectzero-k7-b256", "ez-v2", "dreamerv3", "roca", "ocrl", "oc-ca", "oc-sa",
+METHOD_ORDER = ["objectzero", "objectzero-k10-b64", "ez-v2", "dreamerv3", "roca", "ocrl", "oc-ca", "oc-sa",
                 "objectzero-state", "objectzero-oracle-tip", "objectzero-oracle", "ocrl-oracle"]
 # The legend's name of each method folder (--labels overrides; a folder not listed is named by itself).
-METHOD_LABELS = {"objectzero": "ObjectZero (SLATE slots)", "objectzero-k7-b256": "ObjectZero (K7 SLATE slots, batch 256)",
+METHOD_LABELS = {"objectzero": "ObjectZero (SLATE slots)", "objectzero-k10-b64": "ObjectZero (K10 SLATE slots, batch 64)",
                  "ez-v2": "EZ-V2 (pixels)", "ocrl": "PPO, OCRL (SLATE slots)",
                  "objectzero-state": "ObjectZero (simulator states)", "objectzero-oracle": "ObjectZero (ground-truth slots)",
                  "objectzero-oracle-tip": "ObjectZero (ground-truth slots and fingertip pixel)",
