@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from minizero.slots import DEFAULT_SLOTS
+from minizero.slots import load_checkpoint
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
@@ -42,7 +42,8 @@ def test_reward_dataset_lines_up_its_inputs_and_the_fit_learns_a_learnable_label
     torch.testing.assert_close(d["state without velocities"], d["state"][..., :11])
     torch.testing.assert_close(d["state without velocities, 2 frames"][..., 11:], d["state"][..., :11])
     assert not torch.equal(d["state without velocities, 2 frames"][:, 0, :11], d["state"][:, 0, :11])  # it moved
-    assert d["slate"].shape == (6, DEFAULT_SLOTS["ObjectReaching"], 64) and torch.isfinite(d["slate"]).all()
+    k = load_checkpoint(probe_reward.SHIPPED_SLATE)[0].cfg.num_slots                # the shipped model's K
+    assert d["slate"].shape == (6, k, 64) and torch.isfinite(d["slate"]).all()
     torch.testing.assert_close(d["slate, 2 frames"][..., 64:], d["slate"])      # the previous frame's slots first
     assert not torch.equal(d["slate, 2 frames"][..., :64], d["slate"])
     assert d["slate_checkpoint"] == probe_reward.SHIPPED_SLATE
