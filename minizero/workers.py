@@ -114,11 +114,8 @@ class RayPlay:
         actor = ray.remote(num_cpus=1)(Player)
         self.actors = [actor.remote(sent_config(cfg), net.config.to_dict(), seed_offset + w * cfg.num_envs)
                        for w in range(cfg.workers)]
-        weights = self.weights(net)
+        weights = put_weights(self.ray, net)
         self.pending = {a.play_steps.remote(weights, self.chunk): a for a in self.actors}
-
-    def weights(self, net):
-        return put_weights(self.ray, net)
 
     def step(self, net, replay, gen, timers) -> tuple[int, list]:
         """The next actor's chunk into the replay; returns (env steps, results) as SelfPlay.step does (gen unused:
@@ -130,7 +127,7 @@ class RayPlay:
             replay.add_episode(episode, terminated)
         for k, v in spent.items():
             timers[k] += v
-        self.pending[actor.play_steps.remote(self.weights(net), self.chunk)] = actor
+        self.pending[actor.play_steps.remote(put_weights(self.ray, net), self.chunk)] = actor
         return steps, finished
 
     def close(self):

@@ -13,25 +13,26 @@ if os.environ.get("PYTEST_XDIST_WORKER"):  # `pytest -n 2`: one torch thread per
     torch.set_num_threads(1)
 
 
-@pytest.fixture(scope="session")  # made once per test run
+_MADE_SLOTS = {}  # env -> the tiny SLATE pretrained for it, made once per test process (each xdist worker)
+
+
+@pytest.fixture
 def slots_ckpt(tmp_path_factory):
     """get(env) -> the shipped slots checkpoint of an env, or (if none is shipped) a tiny SLATE pretrained here
     with the real pretraining command (a few seconds)."""
-    made = {}
-
     def get(env):
         from minizero.train import SHIPPED_SLOTS
         path = os.path.join(ROOT, SHIPPED_SLOTS[env])
         if os.path.exists(path):
             return path
-        if env not in made:
+        if env not in _MADE_SLOTS:
             d = tmp_path_factory.mktemp(f"slots_{env}")
             subprocess.run([sys.executable, os.path.join(ROOT, "minizero", "pretrain_slots.py"), "pretrain", "--env", env,
                             "--frames", "64", "--steps", "4", "--eval-every", "4", "--threads", "1",
                             "--out", str(d / "slate.pt"), "--frames-path", str(d / "frames.npz")],
                            cwd=ROOT, check=True, capture_output=True, timeout=300)
-            made[env] = str(d / "slate.pt")
-        return made[env]
+            _MADE_SLOTS[env] = str(d / "slate.pt")
+        return _MADE_SLOTS[env]
     return get
 
 

@@ -37,7 +37,8 @@ def test_objectzero_learns_a_fixed_layout(monkeypatch, tmp_path):
     baseline = random_return()
     assert -1.0 < baseline < 0.0  # about -0.45: mostly steps and bumps, a goal now and then
     cfg = train.parse_config(["--env", "Shapes2D", "--slots", "oracle", "--max-episode-steps", str(STEPS),
-                              "--hidden", "64", "--batch-size", "64", "--value-max", "5", "--no-zero-init-heads", "--lr", "1e-3",
+                              "--hidden", "64", "--batch-size", "64", "--value-max", "5", "--no-zero-init-heads",
+                              "--lr", "1e-3",
                               "--replay-ratio", "0.5", "--w-consistency", "50", "--num-candidates", "16",
                               "--start-training", "500", "--start-mix-step", "20000", "--env-steps", "1000",
                               "--eval-interval", "500", "--eval-episodes", "2", "--checkpoint-interval", "5000",
