@@ -109,12 +109,6 @@ class Config:
     """Continuous: sigma multiplier of the wide root candidates (EZ-V2 std_magnification: 3)."""
     w_reward: float = 1.0
     """lambda_1 of eq. 1."""
-    policy_loss: str = "improved"
-    """Continuous actions: improved (cross-entropy to the search's improved policy over the root candidates,
-    EZ-V2's full loss) | best (-log pi of the action the search chose, EZ-V2's loss for action_dim > 1)."""
-    root_noise: bool = True
-    """Continuous actions: Gumbel noise at the search's root in self-play and reanalysis (EZ-V2 explores by its
-    wide candidates alone)."""
     w_policy: float = 1.0
     """lambda_2 of eq. 1."""
     w_value: float = 0.25
@@ -257,8 +251,6 @@ def validate(cfg: Config) -> Config:
         raise ValueError(f"--reward-from {cfg.reward_from!r} is not known; choose next or transition")
     if cfg.reward_from == "transition" and cfg.agent != "objectzero":
         raise ValueError("--reward-from transition needs --agent objectzero (the EZ-V2 net reads r from s')")
-    if cfg.policy_loss not in ("improved", "best"):
-        raise ValueError(f"--policy-loss {cfg.policy_loss!r} is not known; choose improved or best")
     if cfg.eval_only and not cfg.resume:
         raise ValueError("--eval-only evaluates an existing checkpoint: add --resume and its --run-dir")
     if cfg.ray_address and not (cfg.workers or cfg.reanalysis_workers):

@@ -155,10 +155,8 @@ def run_search(net, x: torch.Tensor, cfg: Config, evaluation: bool, gen: torch.G
     with torch.no_grad():
         root = net.initial_inference(x)
         n_policy = max(1, cfg.num_candidates // 4)  # EZ-V2: 4 of 16 from the policy, 12 with 3x sigma
-        continuous = isinstance(root.policy, tuple)
-        gumbel = None if cfg.root_noise or not continuous else torch.zeros(x.shape[0], cfg.num_candidates, device=x.device)
         return mcts.gumbel_search(root, mcts.recurrent_fn_from_net(net), cfg.num_simulations, cfg.num_candidates,
-                                  gumbel=gumbel, discount=cfg.discount, evaluation=evaluation, generator=gen,
+                                  discount=cfg.discount, evaluation=evaluation, generator=gen,
                                   num_policy_samples=n_policy, num_wide_samples=cfg.num_candidates - n_policy,
                                   wide_scale=cfg.wide_scale)
 

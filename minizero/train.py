@@ -77,12 +77,11 @@ def reanalysis_plan(replay: targets.Replay, idx, cfg: Config, update: int):
 def reanalyse(target_net, obs: torch.Tensor, cfg: Config, update: int, part: int = 0) -> dict:
     """The reanalysis search of update `update` from the roots obs [N, ...] (part `part` of them, when workers.py
     splits them over several actors), with Gumbel noise of its own seed: the same roots get the same search in
-    the learner or in an actor. Returns the search's value, policy target and, continuous, candidates and choice."""
+    the learner or in an actor. Returns the search's value, policy target and, continuous, its candidates."""
     gen = torch.Generator(device=obs.device).manual_seed(cfg.seed * 10**12 + update * 10**3 + part)
     out = run_search(target_net, obs, cfg, evaluation=False, gen=gen)
     return {"search_value": out.search_value.cpu(), "action_weights": out.action_weights.cpu(),
-            "candidates": None if out.candidates is None else out.candidates.cpu(),
-            "continuous_action": None if out.continuous_action is None else out.continuous_action.cpu()}
+            "candidates": None if out.candidates is None else out.candidates.cpu()}
 
 
 def make_targets(replay: targets.Replay, idx, target_net, cfg: Config, update: int, device, phases=None,
@@ -106,7 +105,6 @@ def make_targets(replay: targets.Replay, idx, target_net, cfg: Config, update: i
     with phases("value targets"):
         z = targets.td_targets_for_unroll(rows, end, terminated, D["reward"], values_table, cfg.td_steps, cfg.discount)
     policy, cands = D["policy"][rows].clone(), D["candidates"][rows].clone()  # [B, U+1, M], [B, U+1, M, act]
-    best = D["action"][rows].clone()  # the action the search chose (self-play's, or the reanalysis search's)
     # Reanalysis: a fresh search with the target net re-makes the policy targets of reanalyze_fraction of the
     # batch (EZ's policy reanalysis, from the first update), stale samples first; eq. 3 gives the stale ones
     # (after T1, older than T2) its search value as value target too.
@@ -121,9 +119,8 @@ def make_targets(replay: targets.Replay, idx, target_net, cfg: Config, update: i
         policy[re] = out["action_weights"].reshape(*r.shape, -1)
         if out["candidates"] is not None:
             cands[re] = out["candidates"].reshape(*r.shape, *out["candidates"].shape[1:])
-            best[re] = out["continuous_action"].reshape(*r.shape, -1)
     return dict(rows=rows, state_mask=state_mask, policy_mask=policy_mask, value=z, policy=policy,
-                candidates=cands, best=best, reanalysed=len(re))
+                candidates=cands, reanalysed=len(re))
 
 
 def unroll_loss(net, replay: targets.Replay, idx, weights, tg: dict, cfg: Config, device):
@@ -150,12 +147,8 @@ def unroll_loss(net, replay: targets.Replay, idx, weights, tg: dict, cfg: Config
         terms["value"] += -(v_target * F.log_softmax(out.value_logits, -1)).sum(-1) * m_state[:, k]
         if c.continuous:
             mu, sigma = out.policy
-            if cfg.policy_loss == "best":  # EZ-V2 (action_dim > 1): the chosen action, kept inside tanh's range
-                a = tg["best"][:, k].to(device).clamp(-0.999, 0.999)
-                terms["policy"] += -squashed_normal_log_prob(mu, sigma, a) * m_pol[:, k]
-            else:
-                logp = squashed_normal_log_prob(mu[:, None], sigma[:, None], cands[:, k])  # [B, M]
-                terms["policy"] += -(pi[:, k] * logp).sum(-1) * m_pol[:, k]
+            logp = squashed_normal_log_prob(mu[:, None], sigma[:, None], cands[:, k])  # [B, M]
+            terms["policy"] += -(pi[:, k] * logp).sum(-1) * m_pol[:, k]
             terms["entropy"] += -squashed_normal_entropy(mu, sigma) * m_pol[:, k]
         else:
             terms["policy"] += -(pi[:, k] * F.log_softmax(out.policy, -1)).sum(-1) * m_pol[:, k]

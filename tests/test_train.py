@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from conftest import disk_state, interrupt_when, refused_by, small_slots_checkpoint
-from minizero import common, mcts, selfplay, train
+from minizero import common, selfplay, train
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY_FLAGS = {"num-envs": 2, "num-simulations": 4, "num-candidates": 4, "hidden": 32, "batch-size": 8,
@@ -338,45 +338,6 @@ def reaching_replay(**overrides):
     while replay.size < 12:
         play.step(net, replay, gen, timers)
     return cfg, net, replay, gen
-
-
-def test_best_action_policy_loss_reads_the_searched_action_and_not_the_improved_policy():
-    import dataclasses
-
-    cfg, net, replay, gen = reaching_replay(policy_loss="best")
-    idx, cpu = torch.tensor([0, 1, 2, 3]), torch.device("cpu")
-    tg = train.make_targets(replay, idx, net, cfg, 0, cpu)
-    rows = tg["rows"]
-    torch.testing.assert_close(tg["best"][2:], replay.data["action"][rows[2:]])       # self-play's chosen actions
-    chosen = tg["best"][:2, :, None]                                                   # reanalysed: one of its candidates
-    assert ((tg["candidates"][:2] - chosen).abs().amax(-1) < 1e-6).any(-1).all()
-
-    def policy_term(c, **changed):
-        return float(train.unroll_loss(net, replay, idx, torch.ones(4), {**tg, **changed}, c, cpu)[1]["policy"].detach())
-
-    improved = dataclasses.replace(cfg, policy_loss="improved")
-    other_best = tg["best"].flip(-1) * 0.5
-    other_pi = torch.softmax(torch.randn(tg["policy"].shape), -1) * (tg["policy"].sum(-1, keepdim=True) > 0)
-    assert policy_term(cfg, best=other_best) != policy_term(cfg)
-    assert policy_term(cfg, policy=other_pi) == policy_term(cfg)
-    assert policy_term(improved, policy=other_pi) != policy_term(improved)
-    assert policy_term(improved, best=other_best) == policy_term(improved)
-
-
-def test_no_root_noise_searches_continuous_actions_as_with_zero_gumbel():
-    import dataclasses
-
-    cfg, net, replay, _ = reaching_replay(root_noise=False)
-    x = replay.data["obs"][:3]
-    quiet = selfplay.run_search(net, x, cfg, evaluation=False, gen=torch.Generator().manual_seed(7))
-    with torch.no_grad():
-        zeros = mcts.gumbel_search(net.initial_inference(x), mcts.recurrent_fn_from_net(net), 4, 4,
-                                         gumbel=torch.zeros(3, 4), generator=torch.Generator().manual_seed(7),
-                                         num_policy_samples=1, num_wide_samples=3, wide_scale=cfg.wide_scale)
-    torch.testing.assert_close(quiet.continuous_action, zeros.continuous_action)
-    noisy = selfplay.run_search(net, x, dataclasses.replace(cfg, root_noise=True), evaluation=False,
-                                gen=torch.Generator().manual_seed(7))
-    torch.testing.assert_close(noisy.candidates, zeros.candidates)  # same candidates; only the noise differs
 
 
 # ----------------------------------------------------------------------------------------------
