@@ -41,11 +41,11 @@ import torch
 from minizero import selfplay
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-FIELDS = ["run_dir", "seed", "episodes", "success_causalworld", "success_ours", "ours_episodes", "seconds"]
+FIELDS = ["run_dir", "env_steps", "seed", "episodes", "success_causalworld", "success_ours", "ours_episodes", "seconds"]
 
 
 def load_agent(run_dir: str):
-    """(cfg, net) of a run dir, refusing what is not an image-slot ObjectZero agent on Object Reaching."""
+    """(cfg, net, the env steps it trained for) of a run dir, refusing what is not an image-slot ObjectZero agent on Object Reaching."""
     from minizero import gnn, train
 
     path = os.path.join(run_dir, "checkpoint.pt")
@@ -67,7 +67,7 @@ def load_agent(run_dir: str):
         cfg.slots_checkpoint = os.path.join(ROOT, cfg.slots_checkpoint)  # train.py's default is repo-relative
     net = gnn.make_net(ck["net_config"])
     net.load_state_dict(ck["net"])
-    return cfg, net.eval()
+    return cfg, net.eval(), ck["counters"]["env_steps"]
 
 
 def play(net, cfg, observer, reset, step, gen) -> tuple[bool, int]:
@@ -165,7 +165,7 @@ def main(argv=None):
     configure_cpu(1)
     first = 10_000 + 100_000 * args.seed
     lines = [",".join(FIELDS)]
-    for run_dir, cfg, net in agents:
+    for run_dir, cfg, net, env_steps in agents:
         observer = selfplay.Observer(cfg, torch.device("cpu"))   # the run's frozen slot extractor
         gen = torch.Generator().manual_seed(args.seed)
         t0 = time.perf_counter()
@@ -179,7 +179,7 @@ def main(argv=None):
                 steps = sum(n for _, n in r)
                 print(f"{run_dir} {name}: success {rate(r):.3f} over {len(r)} episodes, {steps} steps, "
                       f"{sec / len(r):.2f} s/episode, {steps / sec:.1f} steps/s", flush=True)
-        row = dict(run_dir=run_dir, seed=args.seed, episodes=args.episodes, success_causalworld=round(rate(cw), 4),
+        row = dict(run_dir=run_dir, env_steps=env_steps, seed=args.seed, episodes=args.episodes, success_causalworld=round(rate(cw), 4),
                    success_ours=round(rate(ours), 4), ours_episodes=ours_episodes, seconds=round(t2 - t0, 1))
         lines.append(",".join(str(row[f]) for f in FIELDS))
         atomic_write_text("\n".join(lines) + "\n", args.out)        # after each run: partial results survive

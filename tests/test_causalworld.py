@@ -122,7 +122,8 @@ def fake_run(d, **config):
     c = gnn.NetConfig(action_dim=3, num_slots=2, slot_dim=4, hidden=8)
     os.makedirs(d, exist_ok=True)
     torch.save({"format": train.TRAIN_FORMAT, "config": dataclasses.asdict(train.Config(**config)),
-                "net_config": c.to_dict(), "net": gnn.make_net(c).state_dict()}, os.path.join(d, "checkpoint.pt"))
+                "net_config": c.to_dict(), "net": gnn.make_net(c).state_dict(),
+                "counters": {"env_steps": 0}}, os.path.join(d, "checkpoint.pt"))
     return str(d)
 
 
@@ -170,6 +171,7 @@ def test_eval_causalworld_runs_a_tiny_agent_on_the_real_simulator(tmp_path, slot
         rows = list(csv.DictReader(f))
     assert len(rows) == 1 and rows[0]["run_dir"] == str(run)
     assert (rows[0]["episodes"], rows[0]["ours_episodes"], rows[0]["seed"]) == ("2", "1", "0")
+    assert int(rows[0]["env_steps"]) >= 40                                   # the checkpoint's own count
     for k in ("success_causalworld", "success_ours"):
         assert 0.0 <= float(rows[0][k]) <= 1.0
     assert float(rows[0]["seconds"]) > 0
