@@ -9,7 +9,8 @@ Gumbel search on its learned model, one env, slots from its frozen extractor res
                info["is_success"] = reward > 0, and the sparse reward is positive exactly when the moving
                fingertip touches the blue target cube (mean |tip - centre| < 0.021 m). Touching any cube ends
                the episode; so does CausalWorld's time limit (episode_length > 125, i.e. 126 steps). Success =
-               is_success on the episode's last step.
+               is_success on the episode's last step; a failure either touched another cube or ran out of time,
+               and the CSV keeps the share of episodes that ran out of time (timeout_*).
   ours         minizero's ObjectReachingEnv, with the time limit set to CausalWorld's (126 steps) whatever the
                run trained with, and the same loop.
 
@@ -41,7 +42,8 @@ import torch
 from minizero import selfplay
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-FIELDS = ["run_dir", "env_steps", "seed", "episodes", "success_causalworld", "success_ours", "ours_episodes", "seconds"]
+FIELDS = ["run_dir", "env_steps", "seed", "episodes", "success_causalworld", "success_ours", "timeout_causalworld",
+          "timeout_ours", "ours_episodes", "seconds"]
 
 
 def load_agent(run_dir: str):
@@ -174,13 +176,17 @@ def main(argv=None):
         ours = evaluate_ours(net, cfg, observer, range(first, first + ours_episodes), gen, limit)
         t2 = time.perf_counter()
         rate = lambda r: float(np.mean([s for s, _ in r])) if r else float("nan")  # noqa: E731
+        timeouts = lambda r: float(np.mean([not s and n >= limit for s, n in r])) if r else float("nan")  # noqa: E731
         for name, r, sec in (("causalworld", cw, t1 - t0), ("ours", ours, t2 - t1)):
             if r:
                 steps = sum(n for _, n in r)
-                print(f"{run_dir} {name}: success {rate(r):.3f} over {len(r)} episodes, {steps} steps, "
+                print(f"{run_dir} {name}: success {rate(r):.3f} over {len(r)} episodes (time limit "
+                      f"{timeouts(r):.3f}, another cube {1 - rate(r) - timeouts(r):.3f}), {steps} steps, "
                       f"{sec / len(r):.2f} s/episode, {steps / sec:.1f} steps/s", flush=True)
-        row = dict(run_dir=run_dir, env_steps=env_steps, seed=args.seed, episodes=args.episodes, success_causalworld=round(rate(cw), 4),
-                   success_ours=round(rate(ours), 4), ours_episodes=ours_episodes, seconds=round(t2 - t0, 1))
+        row = dict(run_dir=run_dir, env_steps=env_steps, seed=args.seed, episodes=args.episodes,
+                   success_causalworld=round(rate(cw), 4), success_ours=round(rate(ours), 4),
+                   timeout_causalworld=round(timeouts(cw), 4), timeout_ours=round(timeouts(ours), 4),
+                   ours_episodes=ours_episodes, seconds=round(t2 - t0, 1))
         lines.append(",".join(str(row[f]) for f in FIELDS))
         atomic_write_text("\n".join(lines) + "\n", args.out)        # after each run: partial results survive
     print(f"wrote {args.out}")

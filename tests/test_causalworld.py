@@ -172,6 +172,6 @@ def test_eval_causalworld_runs_a_tiny_agent_on_the_real_simulator(tmp_path, slot
     assert len(rows) == 1 and rows[0]["run_dir"] == str(run)
     assert (rows[0]["episodes"], rows[0]["ours_episodes"], rows[0]["seed"]) == ("2", "1", "0")
     assert int(rows[0]["env_steps"]) >= 40                                   # the checkpoint's own count
-    for k in ("success_causalworld", "success_ours"):
-        assert 0.0 <= float(rows[0][k]) <= 1.0
+    for sim in ("causalworld", "ours"):                                      # success + time limit + another cube
+        assert 0.0 <= float(rows[0][f"success_{sim}"]) <= 1.0 - float(rows[0][f"timeout_{sim}"]) <= 1.0
     assert float(rows[0]["seconds"]) > 0
