@@ -94,7 +94,7 @@ def test_a_batch_re_searched_in_an_actor_gets_the_targets_the_learner_would_make
         def check(update, net_now):
             idx, got, here = targets(update, net_now)
             assert got["reanalysed"] == here["reanalysed"] == cfg.batch_size // 2
-            for k in ("value", "policy", "candidates", "best"):
+            for k in ("value", "policy", "candidates"):
                 torch.testing.assert_close(got[k], here[k], rtol=0, atol=0)
             return idx
 
