@@ -47,7 +47,7 @@ FIELDS = ["run_dir", "env_steps", "seed", "episodes", "success_causalworld", "su
 
 
 def load_agent(run_dir: str):
-    """(cfg, net, the env steps it trained for) of a run dir, refusing what is not an image-slot ObjectZero agent on Object Reaching."""
+    """(cfg, net, its env steps) of a run dir, refusing what is not an image-slot ObjectZero agent on Object Reaching."""
     from minizero import gnn, train
 
     path = os.path.join(run_dir, "checkpoint.pt")
@@ -84,6 +84,15 @@ def play(net, cfg, observer, reset, step, gen) -> tuple[bool, int]:
         frame, done, success = step(selfplay.env_action(out, 0))
         t += 1
     return success, t
+
+
+def outcomes(results: list[tuple[bool, int]], limit: int) -> tuple[float, float]:
+    """(success rate, share of episodes that ran out of time) of play()'s (success, steps) results; the rest of the
+    episodes touched another cube first. NaN for no episodes."""
+    if not results:
+        return float("nan"), float("nan")
+    return (float(np.mean([s for s, _ in results])),
+            float(np.mean([not s and n >= limit for s, n in results])))
 
 
 def frame_difference(cw_env, cw_frame) -> float:
@@ -175,17 +184,16 @@ def main(argv=None):
         t1 = time.perf_counter()
         ours = evaluate_ours(net, cfg, observer, range(first, first + ours_episodes), gen, limit)
         t2 = time.perf_counter()
-        rate = lambda r: float(np.mean([s for s, _ in r])) if r else float("nan")  # noqa: E731
-        timeouts = lambda r: float(np.mean([not s and n >= limit for s, n in r])) if r else float("nan")  # noqa: E731
+        (cw_success, cw_timeout), (our_success, our_timeout) = outcomes(cw, limit), outcomes(ours, limit)
         for name, r, sec in (("causalworld", cw, t1 - t0), ("ours", ours, t2 - t1)):
             if r:
-                steps = sum(n for _, n in r)
-                print(f"{run_dir} {name}: success {rate(r):.3f} over {len(r)} episodes (time limit "
-                      f"{timeouts(r):.3f}, another cube {1 - rate(r) - timeouts(r):.3f}), {steps} steps, "
-                      f"{sec / len(r):.2f} s/episode, {steps / sec:.1f} steps/s", flush=True)
+                steps, (success, timeout) = sum(n for _, n in r), outcomes(r, limit)
+                print(f"{run_dir} {name}: success {success:.3f} over {len(r)} episodes (time limit {timeout:.3f}, "
+                      f"another cube {1 - success - timeout:.3f}), {steps} steps, {sec / len(r):.2f} s/episode, "
+                      f"{steps / sec:.1f} steps/s", flush=True)
         row = dict(run_dir=run_dir, env_steps=env_steps, seed=args.seed, episodes=args.episodes,
-                   success_causalworld=round(rate(cw), 4), success_ours=round(rate(ours), 4),
-                   timeout_causalworld=round(timeouts(cw), 4), timeout_ours=round(timeouts(ours), 4),
+                   success_causalworld=round(cw_success, 4), success_ours=round(our_success, 4),
+                   timeout_causalworld=round(cw_timeout, 4), timeout_ours=round(our_timeout, 4),
                    ours_episodes=ours_episodes, seconds=round(t2 - t0, 1))
         lines.append(",".join(str(row[f]) for f in FIELDS))
         atomic_write_text("\n".join(lines) + "\n", args.out)        # after each run: partial results survive

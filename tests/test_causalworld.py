@@ -146,6 +146,13 @@ def test_eval_causalworld_refuses_what_it_cannot_evaluate(tmp_path):
     assert not os.path.exists(tmp_path / "x.csv")
 
 
+def test_eval_causalworld_outcomes_count_a_failure_at_the_time_limit_apart_from_another_cube():
+    import eval_causalworld as EV
+    results = [(True, 12), (False, 126), (False, 30), (True, 126), (False, 125)]   # limit 126
+    assert EV.outcomes(results, 126) == (0.4, 0.2)     # a success on the last step is no time-out; 125 steps touched
+    assert all(x != x for x in EV.outcomes([], 126))   # NaN, no episodes
+
+
 def test_eval_causalworld_runs_a_tiny_agent_on_the_real_simulator(tmp_path, slots_ckpt):
     """A tiny train.py run (this venv) evaluated by the script in the side venv: one CSV row, rates in [0, 1]."""
     if not (os.path.exists(CW_PYTHON) and os.path.isdir(OCRL)):

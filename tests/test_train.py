@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from conftest import disk_state, interrupt_when, refused_by, small_slots_checkpoint
-from minizero import common, selfplay, train
+from minizero import common, mcts, selfplay, train
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY_FLAGS = {"num-envs": 2, "num-simulations": 4, "num-candidates": 4, "hidden": 32, "batch-size": 8,
@@ -338,6 +338,40 @@ def reaching_replay(**overrides):
     while replay.size < 12:
         play.step(net, replay, gen, timers)
     return cfg, net, replay, gen
+
+
+def test_continuous_policy_loss_is_the_cross_entropy_to_the_improved_policy_over_the_candidates():
+    cfg, net, replay, gen = reaching_replay()
+    idx, cpu = torch.tensor([0, 1, 2, 3]), torch.device("cpu")
+    tg = train.make_targets(replay, idx, net, cfg, 0, cpu)
+
+    def policy_term(**changed):
+        return float(train.unroll_loss(net, replay, idx, torch.ones(4), {**tg, **changed}, cfg, cpu)[1]["policy"].detach())
+
+    other_pi = torch.softmax(torch.randn(tg["policy"].shape), -1) * (tg["policy"].sum(-1, keepdim=True) > 0)
+    assert policy_term(policy=other_pi) != policy_term()                           # reads the improved policy
+    assert policy_term(candidates=tg["candidates"] * 0.5) != policy_term()         # over the searched candidates
+    with torch.no_grad():                                                          # k = 0 by hand
+        mu, sigma = net.initial_inference(replay.data["obs"][tg["rows"][:, 0]]).policy
+        logp = train.squashed_normal_log_prob(mu[:, None], sigma[:, None], tg["candidates"][:, 0])
+        first = -(tg["policy"][:, 0] * logp).sum(-1) * tg["policy_mask"][:, 0]
+    only_first = {**tg, "policy_mask": tg["policy_mask"] * (torch.arange(tg["policy_mask"].shape[1]) == 0)}
+    got = train.unroll_loss(net, replay, idx, torch.ones(4), only_first, cfg, cpu)[1]["policy"]
+    torch.testing.assert_close(got, first.mean())
+
+
+def test_run_search_is_gumbel_search_with_the_configured_candidates_and_root_noise_from_its_generator():
+    cfg, net, replay, _ = reaching_replay()
+    x = replay.data["obs"][:3]
+    out = selfplay.run_search(net, x, cfg, evaluation=False, gen=torch.Generator().manual_seed(7))
+    with torch.no_grad():
+        ref = mcts.gumbel_search(net.initial_inference(x), mcts.recurrent_fn_from_net(net), 4, 4,
+                                 generator=torch.Generator().manual_seed(7), discount=cfg.discount,
+                                 num_policy_samples=1, num_wide_samples=3, wide_scale=cfg.wide_scale)
+    torch.testing.assert_close(out.candidates, ref.candidates)
+    torch.testing.assert_close(out.continuous_action, ref.continuous_action)
+    other = selfplay.run_search(net, x, cfg, evaluation=False, gen=torch.Generator().manual_seed(8))
+    assert not torch.equal(other.candidates, out.candidates)                       # the generator's noise is used
 
 
 # ----------------------------------------------------------------------------------------------
