@@ -2,8 +2,10 @@
 
 Builds the default run's nets (or any train.py flags), fills a replay with episodes of the right shapes (random
 slots, actions and search targets: an update's cost depends on the shapes, not the values), then times updates of
-train.learn_step, split into sampling, value targets (the target net on the TD bootstrap rows), reanalysis
-(a fresh search with the target net), the unroll forward of eq. 1, backward and the optimiser step. With
+train.learn_step, split into sampling, value targets (the target net on the TD bootstrap rows it has not valued
+since its last refresh, train.TargetValues: few once the warm-up updates have valued most rows, so the run's own
+timers, --progress below, give the cost over whole refresh intervals), reanalysis (a fresh search with the
+target net), the unroll forward of eq. 1, backward and the optimiser step. With
 --reanalysis-workers N the search runs in Ray actors one batch ahead: "sample" then includes sending the next
 batch's roots, and "reanalysis" is the learner's wait for this batch's search.
 
@@ -111,13 +113,15 @@ def main(argv=None):
     if cfg.reanalysis_workers:
         from minizero.workers import RayBatches
         batches = RayBatches(cfg, net.config)
+    values = train.TargetValues()                                              # as train.py keeps them
     for u in range(3):                                                         # warm-up: allocator, caches
-        train.learn_step(net, target_net, opt, replay, cfg, args.update_index + u, gen, device, batches=batches)
+        train.learn_step(net, target_net, opt, replay, cfg, args.update_index + u, gen, device, batches=batches,
+                         values=values)
     phases = train.Phases()
     t = time.perf_counter()
     for u in range(3, 3 + args.updates):
         train.learn_step(net, target_net, opt, replay, cfg, args.update_index + u, gen, device, phases=phases,
-                         batches=batches)
+                         batches=batches, values=values)
     per_update = (time.perf_counter() - t) / args.updates
     if batches:
         batches.close()

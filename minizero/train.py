@@ -84,12 +84,39 @@ def reanalyse(target_net, obs: torch.Tensor, cfg: Config, update: int, part: int
             "candidates": None if out.candidates is None else out.candidates.cpu()}
 
 
+class TargetValues:
+    """The target net's v(s) at replay rows (eq. 3's TD bootstrap), each row computed once until clear(). The
+    target net changes only every target_update_interval updates (learn_step clears this then), and the replay
+    only appends, so the B x (U+1) bootstrap rows of the batches in between are read here, not re-encoded."""
+
+    def __init__(self):
+        self.values, self.known = torch.zeros(0), torch.zeros(0, dtype=torch.bool)
+
+    def clear(self):
+        self.known[:] = False
+
+    def __call__(self, target_net, obs: torch.Tensor, rows: torch.Tensor, device) -> torch.Tensor:
+        """obs: the replay's observations [N, ...]; rows [...] -> values [...]."""
+        grow = len(obs) - len(self.known)  # the replay's storage grew since the last call
+        if grow > 0:
+            self.values = torch.cat([self.values, torch.zeros(grow)])
+            self.known = torch.cat([self.known, torch.zeros(grow, dtype=torch.bool)])
+        need = rows.flatten()[~self.known[rows.flatten()]].unique()
+        if len(need):
+            with torch.no_grad():
+                self.values[need] = target_net.initial_value(obs[need].to(device)).float().cpu()
+            self.known[need] = True
+        return self.values[rows]
+
+
 def make_targets(replay: targets.Replay, idx, target_net, cfg: Config, update: int, device, phases=None,
-                 plan=None, searched=None):
+                 plan=None, searched=None, values: TargetValues | None = None):
     """Value, policy and reward targets for the unroll of every sampled row (eq. 3). `plan` and `searched` (a
     function returning reanalyse's dict) come from workers.RayBatches, which re-searches in an actor; without
-    them the search runs here."""
+    them the search runs here. `values` keeps the target net's values across updates (learn_step's caller owns
+    it); without it they are computed afresh."""
     phases = phases or no_phase  # defined with the learner step below
+    values = values or TargetValues()
     D, U = replay.data, cfg.num_unroll
     end = D["episode_end"][idx]
     rows, state_mask = targets.unroll_rows(idx, end, U)  # [B, U+1]
@@ -97,13 +124,10 @@ def make_targets(replay: targets.Replay, idx, target_net, cfg: Config, update: i
     policy_mask = (raw < end[:, None]).float()  # rows with an action, hence a policy target
     target_net.eval()
 
-    def values_table(r):  # target-network value v(s) at buffer rows r [B, U+1]
-        with torch.no_grad():
-            return target_net.initial_value(D["obs"][r.flatten()].to(device)).reshape(r.shape).cpu()
-
     terminated = D["terminated"][idx]
     with phases("value targets"):
-        z = targets.td_targets_for_unroll(rows, end, terminated, D["reward"], values_table, cfg.td_steps, cfg.discount)
+        z = targets.td_targets_for_unroll(rows, end, terminated, D["reward"],
+                                          lambda r: values(target_net, D["obs"], r, device), cfg.td_steps, cfg.discount)
     policy, cands = D["policy"][rows].clone(), D["candidates"][rows].clone()  # [B, U+1, M], [B, U+1, M, act]
     # Reanalysis: a fresh search with the target net re-makes the policy targets of reanalyze_fraction of the
     # batch (EZ's policy reanalysis, from the first update), stale samples first; eq. 3 gives the stale ones
@@ -181,17 +205,18 @@ def no_phase(name: str):
 
 
 def learn_step(net, target_net, opt, replay: targets.Replay, cfg: Config, update: int, gen, device, ckpt: str = "",
-               phases=no_phase, batches=None):
+               phases=no_phase, batches=None, values: TargetValues | None = None):
     """One update: sample a batch by priority, make its targets, minimise eq. 1, refresh priorities, and copy the
     net to the target net every target_update_interval updates. Returns (total loss, per-term means, targets).
-    `batches` (workers.RayBatches) hands over a batch sampled and re-searched while the previous update learned."""
+    `batches` (workers.RayBatches) hands over a batch sampled and re-searched while the previous update learned;
+    `values` (TargetValues) keeps the target net's values until that copy."""
     with phases("sample"):
         if batches:
             idx, weights, plan, searched = batches.next(replay, target_net, update, gen)
         else:
             idx, weights = replay.sample(cfg.batch_size, cfg.priority_alpha, cfg.priority_beta, gen)
             plan = searched = None
-    tg = make_targets(replay, idx, target_net, cfg, update, device, phases, plan, searched)
+    tg = make_targets(replay, idx, target_net, cfg, update, device, phases, plan, searched, values)
     with phases("unroll"):
         total, means, prio = unroll_loss(net, replay, idx, weights, tg, cfg, device)
         check_finite(total, means, update, ckpt)
@@ -204,6 +229,8 @@ def learn_step(net, target_net, opt, replay: targets.Replay, cfg: Config, update
         replay.update_priorities(idx, prio.detach().cpu())
         if (update + 1) % cfg.target_update_interval == 0:
             target_net.load_state_dict(net.state_dict())
+            if values is not None:
+                values.clear()
     return total, means, tg
 
 
@@ -380,6 +407,7 @@ def train(cfg: Config) -> dict:
         batches = RayBatches(cfg, c)
     if cfg.workers or cfg.reanalysis_workers:
         print(f"Ray actors: {cfg.workers} self-play, {cfg.reanalysis_workers} reanalysis", file=sys.stderr)
+    values = TargetValues()  # the target net's values at replay rows, until its next refresh
     total_updates = planned_updates(cfg)
     warmup = max(1, total_updates // 100) if cfg.optimizer == "sgd" else 0  # OZ-fork: 1% warm-up
 
@@ -444,7 +472,7 @@ def train(cfg: Config) -> dict:
                     for g in opt.param_groups:
                         g["lr"] = cfg.lr * min(1.0, (u + 1) / warmup)
                 total, means, tg = learn_step(net, target_net, opt, replay, cfg, u, gen, device, ckpt_path,
-                                             batches=batches)
+                                             batches=batches, values=values)
                 counters["updates"] += 1
                 acc["total"] += total.item()
                 for k in ("value", "reward", "policy", "consistency"):

@@ -599,3 +599,31 @@ def test_oracle_tip_slots_add_the_fingertip_pixel(tmp_path):
         col, row = np.floor(info["fingertip_pixel"]).astype(int)
         torch.testing.assert_close(s[5, 1:3], torch.stack([grid[row], grid[col]]))
         obs, *_, info = env.step(env.action_space.sample())
+
+
+def test_target_values_are_the_target_net_s_values_kept_until_the_refresh_clears_them():
+    """make_targets with a TargetValues gives the value targets it gives without one; the values it keeps are
+    read, not recomputed, while the target net is unchanged (so a changed net is not seen), and learn_step's
+    copy of the net into the target net clears them, so the next targets are the new net's."""
+    cfg, net, replay, gen = reaching_replay(reanalyze_fraction=0.0, target_update_interval=2)
+    idx, cpu = torch.tensor([0, 1, 2, 3]), torch.device("cpu")
+    target = train.gnn.make_net(net.config)
+    target.load_state_dict(net.state_dict())
+    values = train.TargetValues()
+    fresh = train.make_targets(replay, idx, target, cfg, 0, cpu)["value"]
+    kept = train.make_targets(replay, idx, target, cfg, 0, cpu, values=values)["value"]
+    torch.testing.assert_close(kept, fresh)
+    assert values.known.sum() < idx.numel() * (cfg.num_unroll + 1)  # each bootstrap row valued once
+    with torch.no_grad():
+        for p in target.parameters():
+            p.add_(0.5 * torch.randn_like(p))
+    changed = train.make_targets(replay, idx, target, cfg, 0, cpu)["value"]
+    assert not torch.allclose(changed, fresh)
+    torch.testing.assert_close(train.make_targets(replay, idx, target, cfg, 0, cpu, values=values)["value"], fresh)
+    opt = train.make_optimizer(net, cfg)
+    train.learn_step(net, target, opt, replay, cfg, 0, gen, cpu, values=values)  # update 0: no copy yet
+    assert values.known.any()
+    train.learn_step(net, target, opt, replay, cfg, 1, gen, cpu, values=values)  # update 1: the copy
+    assert not values.known.any()
+    torch.testing.assert_close(train.make_targets(replay, idx, target, cfg, 2, cpu, values=values)["value"],
+                               train.make_targets(replay, idx, target, cfg, 2, cpu)["value"])
