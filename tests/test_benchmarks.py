@@ -144,3 +144,29 @@ def test_position_probe_runs_on_the_shipped_slots():
     assert [r.split(" | ")[0] for r in rows] == ["| mean position", "| ridge over the K slots side by side",
                                                "| GNN head, 2 updates", "| GNN head, 4 updates", "| GNN head, 6 updates"]
     assert all(np.isfinite(float(v)) for r in rows for v in r.strip(" |").split(" | ")[1:])
+
+
+def test_warmup_bias_reads_the_played_actions_and_each_target_s_best_candidate():
+    import warmup_bias
+    from minizero import targets
+    replay = targets.Replay((2,), torch.float32, (3,), torch.float32, 4, (4, 3))
+    cands = torch.linspace(-1, 1, 12).reshape(4, 3)
+    for actions, best, reward in (([0.5, -0.5], 3, [0.0, 1.0]), ([-0.1, 0.3, 0.7], 0, [0.0, 0.0, 0.0])):
+        T = len(actions)
+        replay.add_episode({"obs": [torch.zeros(2)] * (T + 1), "action": [torch.full((3,), a) for a in actions],
+                            "reward": [torch.tensor(r) for r in reward],
+                            "policy": [torch.eye(4)[best] * 0.7 + 0.075] * T, "candidates": [cands] * T,
+                            "root_value": [torch.tensor(0.0)] * T}, terminated=True)
+    s = warmup_bias.warmup_stats(replay)
+    assert (s["transitions"], s["episodes"], s["rewarded steps"]) == (5, 2, 1)  # final rows are not transitions
+    np.testing.assert_allclose(s["action mean"], [0.18] * 3, atol=0.005)
+    np.testing.assert_allclose(s["best candidate mean"], (2 * cands[3] + 3 * cands[0]).numpy() / 5, atol=0.005)
+    assert s["highest target weight"] == pytest.approx(0.775) and s["even weight"] == 0.25
+
+
+def test_warmup_bias_plays_the_warm_up_of_any_train_flags():
+    import warmup_bias
+    tiny = ["--slots", "state", "--frame-stack", "1", "--num-envs", "2", "--num-simulations", "4",
+            "--num-candidates", "4", "--hidden", "16", "--max-episode-steps", "8", "--threads", "1"]
+    s = warmup_bias.main(["--steps", "24"] + tiny + ["--zero-init-heads"])
+    assert 24 - 2 * 8 <= s["transitions"] <= 24 and s["even weight"] == 0.25  # finished episodes only
