@@ -101,7 +101,8 @@ class TargetValues:
         if grow > 0:
             self.values = torch.cat([self.values, torch.zeros(grow)])
             self.known = torch.cat([self.known, torch.zeros(grow, dtype=torch.bool)])
-        need = rows.flatten()[~self.known[rows.flatten()]].unique()
+        flat = rows.flatten()
+        need = flat[~self.known[flat]].unique()
         if len(need):
             with torch.no_grad():
                 self.values[need] = target_net.initial_value(obs[need].to(device)).float().cpu()

@@ -611,9 +611,15 @@ def test_target_values_are_the_target_net_s_values_kept_until_the_refresh_clears
     target.load_state_dict(net.state_dict())
     values = train.TargetValues()
     fresh = train.make_targets(replay, idx, target, cfg, 0, cpu)["value"]
+    encoded, initial_value = [], target.initial_value
+    target.initial_value = lambda x: encoded.append(len(x)) or initial_value(x)  # counts the rows valued
     kept = train.make_targets(replay, idx, target, cfg, 0, cpu, values=values)["value"]
     torch.testing.assert_close(kept, fresh)
     assert values.known.sum() < idx.numel() * (cfg.num_unroll + 1)  # each bootstrap row valued once
+    assert encoded == [int(values.known.sum())]                     # in one call, each distinct row once
+    train.make_targets(replay, idx, target, cfg, 0, cpu, values=values)
+    assert encoded == [int(values.known.sum())]                     # the same batch again: nothing re-valued
+    target.initial_value = initial_value
     with torch.no_grad():
         for p in target.parameters():
             p.add_(0.5 * torch.randn_like(p))
